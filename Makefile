@@ -1,0 +1,24 @@
+# Set-up is part of every target: a fresh machine needs only python3.11 and network access to PyPI.
+PY ?= python3.11
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: run test bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(VENV)/bin/python || $(PY) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --upgrade pip
+	$(VENV)/bin/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/hil run configs/scenarios/paper_prediction.yaml --lockstep --out out/paper_prediction
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q
+
+bench: $(STAMP)
+	$(VENV)/bin/python tools/bench.py --json
+
+clean:
+	rm -rf $(VENV) out

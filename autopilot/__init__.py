@@ -1,0 +1,1 @@
+"""The boat process: links in, guidance, heading control, modes, rudder out."""

@@ -1,0 +1,1 @@
+"""Hardware-in-the-loop harness: runs scenarios, scores them, writes reports."""

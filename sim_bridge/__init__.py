@@ -1,0 +1,1 @@
+"""The pretend ship: MMG hull, rudder servo, wind/waves/current, and its links."""
