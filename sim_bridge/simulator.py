@@ -1,0 +1,133 @@
+"""VesselSimulator: servo + environment + MMG + RK4 at a fixed step (the sim_bridge facade).
+
+Time is simulated time only: it advances by `dt_s` per `step()`; no wall clock.
+Per step: the servo advances exactly (rate, then angle limit) and the plant sees the
+rudder as a linear ramp from the old to the new actual angle within the step; the
+environmental loads and the current are evaluated once at the start of the step and
+held over the RK4 stages (they vary on time scales of tens of seconds).
+"""
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+from sim_bridge.mmg import CALM, ExternalLoads, MmgModel, ShipState
+from sim_bridge.servo import RudderServo
+from sim_bridge.vessel import VesselParams
+
+
+class LoadSource(Protocol):
+    """What the simulator needs from an environment (sim_bridge.environment.Environment)."""
+
+    def loads(self, t_s: float, state: ShipState, params: VesselParams) -> ExternalLoads: ...
+
+    def advance(self, t_s: float, dt: float) -> None: ...
+
+
+class VesselSimulator:
+    """One simulated ship.
+
+    Args:
+        params: vessel. env: environment (None = calm water, no current).
+        initial_state: state at t = 0 (velocities relative to water).
+        dt_s: fixed integration step [s], > 0.
+        rudder_rad: initial rudder angle [rad].
+        propeller_rps: override n_P [rev/s] (None = vessel's self-propulsion value).
+    """
+
+    def __init__(self, params: VesselParams, env: LoadSource | None, initial_state: ShipState,
+                 dt_s: float, rudder_rad: float = 0.0, propeller_rps: float | None = None) -> None:
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s={dt_s}: expected > 0")
+        self.params = params
+        self.env = env
+        self.dt_s = dt_s
+        self.model = MmgModel(params, propeller_rps)
+        self.servo = RudderServo(params.servo, rudder_rad)
+        self._rk4 = self.model.rk4
+        self._x = initial_state.as_tuple()
+        self._state = initial_state
+        self._t_s = 0.0
+        self._steps = 0
+        self._yaw_accel = 0.0
+        self._loads = CALM
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time [s] (steps * dt_s)."""
+        return self._t_s
+
+    @property
+    def state(self) -> ShipState:
+        if self._state is None:
+            self._state = ShipState(*self._x)
+        return self._state
+
+    @property
+    def rudder_angle_rad(self) -> float:
+        """Servo's actual angle [rad] (what the plant sees)."""
+        return self.servo.angle_rad
+
+    @property
+    def rudder_command_rad(self) -> float:
+        return self.servo.command_rad
+
+    @property
+    def yaw_accel_rad_s2(self) -> float:
+        """True r_dot over the last step: (r(t) - r(t - dt)) / dt [rad/s^2].
+
+        This is the RK4-weighted mean of r_dot over the step (exactly), used for the
+        paper's true disturbance f = r_dot + r/T - (K/T) delta.
+        """
+        return self._yaw_accel
+
+    @property
+    def last_loads(self) -> ExternalLoads:
+        """Environmental loads and current held over the last step."""
+        return self._loads
+
+    def _ground_velocity(self) -> tuple[float, float]:
+        u, v, _, _, _, psi = self._x
+        c, s = math.cos(psi), math.sin(psi)
+        ld = self._loads
+        return (u * c - v * s + ld.current_north_mps, u * s + v * c + ld.current_east_mps)
+
+    @property
+    def sog_mps(self) -> float:
+        """Speed over ground [m/s] (water-relative velocity plus current)."""
+        vn, ve = self._ground_velocity()
+        return math.hypot(vn, ve)
+
+    @property
+    def cog_rad(self) -> float:
+        """Course over ground [rad], clockwise from north, in (-pi, pi]."""
+        vn, ve = self._ground_velocity()
+        return math.atan2(ve, vn)
+
+    def step(self, rudder_command_rad: float) -> ShipState:
+        """Advance by dt_s with the given rudder command.
+
+        Args:
+            rudder_command_rad: demanded rudder [rad], positive to starboard; the servo
+                limits it (non-finite demands are ignored by the servo).
+        Returns:
+            The new state.
+        """
+        dt = self.dt_s
+        self.servo.command(rudder_command_rad)
+        d0, rate = self.servo.ramp(dt)
+        x = self._x
+        if self.env is not None:
+            self.env.advance(self._t_s, dt)
+            ld = self.env.loads(self._t_s, self.state, self.params)
+            self._loads = ld
+        else:
+            ld = CALM
+        new = self._rk4(x[0], x[1], x[2], x[3], x[4], x[5], d0, rate,
+                        ld.x_n, ld.y_n, ld.n_nm, ld.current_north_mps, ld.current_east_mps, dt)
+        self._yaw_accel = (new[2] - x[2]) / dt
+        self._x = new
+        self._state = None
+        self._steps += 1
+        self._t_s = self._steps * dt
+        return self.state
