@@ -1,0 +1,143 @@
+"""Heading controllers: ADRC (paper Eq. 13/14 observer, Eq. 23 PD law, Eq. 24
+compensation) and the PID baseline. Both limit the rudder demand to the servo's angle
+and rate and are fed the rudder actually applied, so nothing winds up."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot.control.eso import EsoGains, HeadingObserver, auto_linear_zone, check_observer
+from autopilot.control.params import HeadingParams
+from autopilot.types import ServoLimits
+from autopilot.units import clamp, rate_limited_step, wrap_pi
+
+
+@dataclass(frozen=True)
+class HeadingOutput:
+    rudder_cmd_rad: float
+    r_hat_rad_s: float          # observer's yaw rate (PID: filtered measurement)
+    f_hat_rad_s2: float         # observer's total disturbance (PID: 0)
+    saturated: bool             # the demand was cut by the angle or rate limit
+
+
+def eso_gains(params: HeadingParams, sample_s: float) -> EsoGains:
+    """Observer gains from the heading configuration (bandwidth or explicit)."""
+    k1, k2, k3 = params.observer_gains
+    power = 1.0 if params.observer == "leso" else params.peso_power
+    zone = params.peso_linear_zone_rad
+    if zone is None:
+        zone = auto_linear_zone(k1, sample_s)
+    return EsoGains(k1, k2, k3, params.b0_per_s2, params.nomoto_time_constant_s, power, zone)
+
+
+class _RudderShaper:
+    """Low-pass, then angle and rate limit a rudder demand (shared by both laws)."""
+
+    def __init__(self, limits: ServoLimits, filter_s: float) -> None:
+        self.limits = limits
+        self.filter_s = filter_s
+        self.filtered_rad = 0.0
+        self.last_cmd_rad = 0.0
+
+    def reset(self, rudder_rad: float) -> None:
+        self.filtered_rad = self.last_cmd_rad = rudder_rad
+
+    def shape(self, demand_rad: float, dt: float) -> tuple[float, bool]:
+        lim = self.limits
+        demand = clamp(demand_rad, -4.0 * lim.angle_max_rad, 4.0 * lim.angle_max_rad)
+        if self.filter_s > 0.0:
+            self.filtered_rad += min(dt / self.filter_s, 1.0) * (demand - self.filtered_rad)
+            demand = self.filtered_rad
+        cmd = rate_limited_step(self.last_cmd_rad, demand, lim.angle_max_rad, lim.rate_max_rad_s, dt)
+        saturated = abs(cmd - demand) > 1e-9
+        self.last_cmd_rad = cmd
+        return cmd, saturated
+
+
+class AdrcHeadingController:
+    """ADRC heading control: ESO (LESO or PESO), PD law, disturbance compensation.
+
+    Args:
+        params: heading configuration. limits: rudder angle and rate limits.
+        sample_s: controller sample time [s] (sizes the PESO linear zone).
+    Raises:
+        ConfigError: unstable observer gains and allow_unstable_observer is false.
+    """
+
+    def __init__(self, params: HeadingParams, limits: ServoLimits, sample_s: float) -> None:
+        self.params = params
+        gains = eso_gains(params, sample_s)
+        check_observer(gains, params.allow_unstable_observer)
+        self.observer = HeadingObserver(gains)
+        self._shaper = _RudderShaper(limits, params.command_filter_s)
+        self._psi_d_prev: float | None = None
+        self._psi_d_rate = 0.0
+
+    def reset(self, heading_rad: float, yaw_rate_rad_s: float, rudder_rad: float) -> None:
+        """Bumpless re-seed: observer from the measurement, filters at the present rudder."""
+        self.observer.reset(heading_rad, yaw_rate_rad_s, rudder_rad)
+        self._shaper.reset(rudder_rad)
+        self._psi_d_prev = None
+        self._psi_d_rate = 0.0
+
+    def update(self, psi_d_rad: float, heading_meas_rad: float, rudder_applied_rad: float,
+               dt: float) -> HeadingOutput:
+        """One control step (Eq. 13/14, 23, 24).
+
+        Args:
+            psi_d_rad: desired heading. heading_meas_rad: measured heading.
+            rudder_applied_rad: the servo's actual angle (feedback). dt: sample time [s].
+        """
+        p = self.params
+        est = self.observer.update(heading_meas_rad, rudder_applied_rad, dt)
+        if p.use_psi_d_rate and self._psi_d_prev is not None and dt > 0.0:
+            raw = wrap_pi(psi_d_rad - self._psi_d_prev) / dt
+            a = 1.0 if p.psi_d_rate_filter_s <= 0.0 else min(dt / p.psi_d_rate_filter_s, 1.0)
+            self._psi_d_rate += a * (raw - self._psi_d_rate)
+        self._psi_d_prev = psi_d_rad
+        e = wrap_pi(est.heading_rad - psi_d_rad)
+        u1 = -p.kp_per_s2 * e - p.kd_per_s * (est.yaw_rate_rad_s - self._psi_d_rate)
+        if p.disturbance_compensation:
+            u1 -= est.disturbance_rad_s2
+        demand = u1 / p.b0_per_s2          # Eq. 24: delta = (T/K)(u1 - f_hat)
+        cmd, sat = self._shaper.shape(demand, dt)
+        return HeadingOutput(cmd, est.yaw_rate_rad_s, est.disturbance_rad_s2, sat)
+
+
+class PidHeadingController:
+    """PID heading baseline with conditional-integration anti-windup.
+
+    delta = -(kp e + ki int(e) + kd r), e = wrap(psi - psi_d). The yaw rate is the
+    measured one when given, else a filtered difference of the heading.
+    """
+
+    def __init__(self, params: HeadingParams, limits: ServoLimits, sample_s: float) -> None:
+        self.params = params
+        self._shaper = _RudderShaper(limits, params.command_filter_s)
+        self._integral = 0.0
+        self._psi_prev: float | None = None
+        self._r_f = 0.0
+
+    def reset(self, heading_rad: float, yaw_rate_rad_s: float, rudder_rad: float) -> None:
+        self._shaper.reset(rudder_rad)
+        ki = self.params.pid_ki_per_s
+        self._integral = -rudder_rad / ki if ki > 0.0 else 0.0
+        self._psi_prev = heading_rad
+        self._r_f = yaw_rate_rad_s
+
+    def update(self, psi_d_rad: float, heading_meas_rad: float, rudder_applied_rad: float,
+               dt: float, yaw_rate_meas_rad_s: float | None = None) -> HeadingOutput:
+        p = self.params
+        if yaw_rate_meas_rad_s is not None and math.isfinite(yaw_rate_meas_rad_s):
+            self._r_f = yaw_rate_meas_rad_s
+        elif self._psi_prev is not None and dt > 0.0:
+            raw = wrap_pi(heading_meas_rad - self._psi_prev) / dt
+            self._r_f += min(dt / 5.0, 1.0) * (raw - self._r_f)
+        self._psi_prev = heading_meas_rad
+        e = wrap_pi(heading_meas_rad - psi_d_rad)
+        demand = -(p.pid_kp * e + p.pid_ki_per_s * self._integral + p.pid_kd_s * self._r_f)
+        cmd, sat = self._shaper.shape(demand, dt)
+        # integrate only while unsaturated or when integrating unwinds the saturation
+        if not sat or (e * cmd > 0.0):
+            self._integral += e * dt
+        return HeadingOutput(cmd, self._r_f, 0.0, sat)

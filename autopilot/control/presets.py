@@ -1,0 +1,84 @@
+"""Controller presets: `paper` (the printed values) and `default` (our tuned set).
+
+A preset is a nested mapping laid under the user's `controller:` section; keys given in
+the YAML override the preset. Where the paper is silent, the paper preset takes the
+choice named in the comment (docs/controller.md, docs/results.md).
+"""
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+PAPER: dict[str, Any] = {
+    "guidance": {
+        "law": "backstepping",
+        "amplitude_deg": 45.0,          # c1 = pi/4
+        "gain_per_m": 0.003,            # c0 = 0.003
+        "weight_present": 1.0,          # P
+        "weight_future": 0.1,           # Q
+        "prediction_steps": 40,         # n
+        "prediction_step_s": 1.0,       # T1: not printed; one second
+        "prediction_mode": "leg_aware",
+        "switching": "circle",          # not specified; circle of acceptance of 2 L
+        "acceptance_radius_m": 378.0,
+        "sideslip_filter_s": 0.0,       # the paper uses beta unfiltered
+    },
+    "heading": {
+        "law": "adrc",
+        "observer": "peso",
+        "observer_bandwidth_rad_s": None,
+        "k1_per_s": 1.2,
+        "k2_per_s2": 0.48,
+        "k3_per_s3": 0.64,              # as printed (bandwidth tuning would give 0.064)
+        "allow_unstable_observer": True,
+        "nomoto_gain_per_s": 0.38,
+        "nomoto_time_constant_s": 297.75,
+        "kp_per_s2": 0.1,
+        "kd_per_s": 5.0,
+        "use_psi_d_rate": True,
+        "psi_d_rate_filter_s": 0.0,
+        "command_filter_s": 0.0,
+    },
+}
+
+DEFAULT: dict[str, Any] = {
+    "guidance": {
+        "law": "backstepping",
+        "amplitude_deg": 45.0,
+        "gain_per_m": 0.003,
+        "weight_present": 1.0,
+        "weight_future": 0.1,
+        "prediction_steps": 40,
+        "prediction_step_s": 2.5,
+        "prediction_mode": "leg_aware",
+        "switching": "either",
+        "acceptance_radius_m": 750.0,
+        "sideslip_filter_s": 90.0,
+    },
+    "heading": {
+        "law": "adrc",
+        "observer": "leso",
+        "observer_bandwidth_rad_s": 0.4,
+        "allow_unstable_observer": False,
+        "nomoto_gain_per_s": 0.38,
+        "nomoto_time_constant_s": 297.75,
+        "kp_per_s2": 0.0025,
+        "kd_per_s": 0.1,
+        "use_psi_d_rate": True,
+        "psi_d_rate_filter_s": 10.0,
+        "command_filter_s": 2.0,
+    },
+}
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "default": DEFAULT}
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Return base with over laid on top, recursively for nested mappings (copies)."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out

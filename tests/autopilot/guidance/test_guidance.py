@@ -1,0 +1,90 @@
+import math
+
+import pytest
+
+from autopilot.guidance.backstepping import BacksteppingGuidance, virtual_heading
+from autopilot.guidance.params import GuidanceParams
+from autopilot.guidance.path import Path, passed_waypoint
+from autopilot.guidance.prediction import PredictionInput, predict_errors
+from autopilot.types import Waypoint
+
+NORTH_THEN_EAST = Path([Waypoint(0, 0), Waypoint(1000, 0), Waypoint(1000, 1000)])
+
+
+def state(n, e, psi=0.0, speed=7.2, beta=0.0, r=0.0):
+    return PredictionInput(n, e, psi, r, speed, beta, 0.0, 0.0, 0.38 / 297.75, 297.75)
+
+
+@pytest.mark.parametrize("n, e, along, xte", [(500, 30, 500, 30), (500, -30, 500, -30), (0, 0, 0, 0)])
+def test_cross_track_sign_positive_right_of_leg(n, e, along, xte):
+    leg = NORTH_THEN_EAST.leg_to(1)   # northward: east is to the right
+    assert leg.errors(n, e) == pytest.approx((along, xte))
+    east_leg = NORTH_THEN_EAST.leg_to(2)  # eastward: south is to the right
+    assert east_leg.errors(1000 - xte, 1000 + along)[1] == pytest.approx(xte)
+
+
+@pytest.mark.parametrize("y_e, expected_deg", [(1e6, -45.0 - 3.0), (-1e6, 45.0 - 3.0), (0.0, -3.0)])
+def test_virtual_heading_saturates_at_theta_minus_beta_plus_minus_amplitude(y_e, expected_deg):
+    psi_d = virtual_heading(y_e, 0.0, math.radians(3.0), math.radians(45.0), 0.003)
+    assert math.degrees(psi_d) == pytest.approx(expected_deg)
+
+
+def test_prediction_with_n_zero_equals_plain_error():
+    p = GuidanceParams(prediction_steps=0, sideslip_filter_s=0.0, weight_present=1.0)
+    g = BacksteppingGuidance(p)
+    out = g.update(NORTH_THEN_EAST, 1, state(300, 40, beta=0.01), 0.1)
+    assert out.weighted_error_m == pytest.approx(40.0)
+    assert out.psi_d_rad == pytest.approx(-math.radians(45) * math.tanh(0.003 * 40) - 0.01)
+
+
+def test_prediction_on_straight_matches_eq_11_exactly():
+    """All predicted points on the active leg: y_E = P e0 + Q sum e_j (Eq. 11)."""
+    p = GuidanceParams(prediction_steps=10, prediction_step_s=1.0, sideslip_filter_s=0.0)
+    s = state(100, 20, psi=math.radians(10))
+    pred = predict_errors(s, NORTH_THEN_EAST, 1, 10, 1.0, p.switching, p.acceptance_radius_m)
+    assert set(pred.legs) == {1}
+    # Euler with r = 0: e_j = e0 + j T1 U sin(psi)
+    for j, err in enumerate(pred.errors_m, start=1):
+        assert err == pytest.approx(20 + j * 7.2 * math.sin(math.radians(10)))
+    out = BacksteppingGuidance(p).update(NORTH_THEN_EAST, 1, s, 0.1)
+    assert out.weighted_error_m == pytest.approx(20 + 0.1 * sum(pred.errors_m))
+
+
+def test_predicted_points_past_switching_point_pull_toward_next_leg():
+    """Ship on the leg, heading north, 300 m before a circle of 200 m around a right-angle
+    starboard corner. With a horizon reaching past the switching point, the leg-aware design
+    turns to starboard early (towards the next, eastward leg); the literal reading, whose
+    points inside the circle lie right of the next leg, turns it to port, away from the corner."""
+    common = dict(prediction_steps=40, prediction_step_s=2.0, switching="circle",
+                  acceptance_radius_m=200.0, sideslip_filter_s=0.0)
+    s = state(500, 0.0)
+    aware = BacksteppingGuidance(GuidanceParams(prediction_mode="leg_aware", **common)).update(
+        NORTH_THEN_EAST, 1, s, 0.1)
+    literal = BacksteppingGuidance(GuidanceParams(prediction_mode="literal", **common)).update(
+        NORTH_THEN_EAST, 1, s, 0.1)
+    pred = predict_errors(s, NORTH_THEN_EAST, 1, 40, 2.0, "circle", 200.0)
+    assert 2 in pred.legs                      # the horizon crosses the switching point
+    assert math.degrees(aware.psi_d_rad) > 5.0     # starboard, towards the corner
+    assert math.degrees(literal.psi_d_rad) < -5.0  # port, away from it
+
+
+@pytest.mark.parametrize("rule, n, e, expected", [
+    ("circle", 900, 0, True), ("circle", 700, 0, False),
+    ("normal_line", 999, 0, False), ("normal_line", 1001, 300, True),
+    ("either", 1001, 300, True), ("either", 840, 0, False)])
+def test_waypoint_switching_rules(rule, n, e, expected):
+    assert passed_waypoint(NORTH_THEN_EAST.leg_to(1), n, e, rule, 150.0) is expected
+
+
+def test_sideslip_filter_time_constant():
+    p = GuidanceParams(sideslip_filter_s=90.0, prediction_steps=0)
+    g = BacksteppingGuidance(p)
+    g.reset(0.0)
+    for _ in range(900):   # 90 s at 0.1 s: one time constant
+        beta = g.filtered_sideslip(0.1, 0.1)
+    assert beta == pytest.approx(0.1 * (1 - math.exp(-1)), rel=0.01)
+
+
+def test_path_rejects_repeated_waypoint():
+    with pytest.raises(ValueError, match="repeats"):
+        Path([Waypoint(0, 0), Waypoint(0, 0)])
