@@ -1,0 +1,121 @@
+"""`hil` command line: run a scenario, compare variants.
+
+    hil run SCENARIO.yaml --lockstep --out DIR [--set dotted.key=value ...]
+    hil compare SCENARIO.yaml --variant NAME:key=value[,key=value] ... [--out DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from autopilot.configio import ConfigError, replace_dotted
+
+COMPARE_COLUMNS = ("max_overshoot_m", "xte_rms_m", "xte_max_m", "rudder_saturated_fraction",
+                   "rudder_rms_deg", "teef", "teer", "waypoints_reached", "wall_time_s")
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def parse_variant(text: str) -> tuple[str, list[tuple[str, Any]]]:
+    """NAME:key=value[,key=value] -> (NAME, [(key, value)])."""
+    from hil.scenario import parse_sets
+
+    if ":" not in text:
+        return text, []
+    name, rest = text.split(":", 1)
+    return name, parse_sets([p for p in rest.split(",") if p.strip()])
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from hil.lockstep import run_lockstep
+    from hil.metrics import score
+    from hil.report import write_run
+    from hil.scenario import load_scenario, parse_sets
+
+    if not args.lockstep:
+        print("only --lockstep runs exist yet; the cross-process SITL runner is the HIL issue",
+              file=sys.stderr)
+        return 2
+    scenario = load_scenario(args.scenario, parse_sets(args.set))
+    result = run_lockstep(scenario)
+    metrics = score(result)
+    out = Path(args.out)
+    write_run(result, metrics, out)
+    print(json.dumps({k: metrics[k] for k in ("scenario", "preset") + COMPARE_COLUMNS}, indent=2))
+    print(f"wrote {out / 'metrics.json'}, {out / 'track.csv'}, {out / 'report.png'}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from hil.lockstep import run_lockstep
+    from hil.metrics import score
+    from hil.report import plot_compare, write_run
+    from hil.scenario import load_scenario, parse_sets
+
+    base_sets = parse_sets(args.set)
+    runs, table = [], []
+    for text in args.variant or ["baseline"]:
+        name, sets = parse_variant(text)
+        scenario = load_scenario(args.scenario, base_sets + sets)
+        result = run_lockstep(scenario)
+        metrics = score(result)
+        runs.append((name, result))
+        table.append((name, metrics))
+        if args.out:
+            write_run(result, metrics, Path(args.out) / name)
+    header = ["variant"] + list(COMPARE_COLUMNS)
+    rows = [[name] + [_fmt(m[c]) for c in COMPARE_COLUMNS] for name, m in table]
+    widths = [max(len(r[i]) for r in [header] + rows) for i in range(len(header))]
+    for r in [header] + rows:
+        print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_compare(runs, out / "compare.png")
+        (out / "compare.json").write_text(json.dumps({n: m for n, m in table}, indent=2) + "\n")
+        print(f"wrote {out / 'compare.png'} and {out / 'compare.json'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run one scenario and write metrics, track and report")
+    r.add_argument("scenario")
+    r.add_argument("--lockstep", action="store_true", help="vessel and controller in one process")
+    r.add_argument("--out", required=True)
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.set_defaults(func=cmd_run)
+    c = sub.add_parser("compare", help="run variants of a scenario side by side")
+    c.add_argument("scenario")
+    c.add_argument("--variant", action="append", metavar="NAME:key=value[,key=value]")
+    c.add_argument("--lockstep", action="store_true", help="(the only mode so far)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--out")
+    c.set_defaults(func=cmd_compare)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
