@@ -58,7 +58,7 @@ DEFAULT: dict[str, Any] = {
     "heading": {
         "law": "adrc",
         "observer": "leso",
-        "observer_bandwidth_rad_s": 0.4,
+        "observer_bandwidth_rad_s": 0.2,
         "allow_unstable_observer": False,
         "nomoto_gain_per_s": 0.38,
         "nomoto_time_constant_s": 297.75,

@@ -1,0 +1,114 @@
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.configio import ConfigError
+from autopilot.control.heading import AdrcHeadingController, PidHeadingController
+from autopilot.control.params import HeadingParams
+from autopilot.control.path_controller import PathController, controller_config
+from autopilot.types import NavState, ServoLimits, Waypoint
+from autopilot.units import rate_limited_step
+
+LIM = ServoLimits(35.0, 5.0)
+K_PER_S, T_S = 0.04, 80.0          # plant (a Yupeng-like first-order Nomoto ship)
+
+
+def run_heading(ctl, psi_d_deg, duration_s, noise_deg=0.0, f_dist=0.0, seed=3, dt=0.1):
+    """Closed loop on a Nomoto plant with a rate/angle-limited servo; returns arrays."""
+    rng = np.random.default_rng(seed)
+    psi = r = delta = 0.0
+    cmds, psis, deltas = [], [], []
+    for _ in range(int(duration_s / dt)):
+        meas = psi + math.radians(rng.normal(0.0, noise_deg)) if noise_deg else psi
+        if isinstance(ctl, PidHeadingController):
+            out = ctl.update(math.radians(psi_d_deg), meas, delta, dt, r)
+        else:
+            out = ctl.update(math.radians(psi_d_deg), meas, delta, dt)
+        cmds.append(out.rudder_cmd_rad)
+        delta = rate_limited_step(delta, out.rudder_cmd_rad, LIM.angle_max_rad, LIM.rate_max_rad_s, dt)
+        deltas.append(delta)
+        for _ in range(5):
+            r += dt / 5 * (-r / T_S + K_PER_S / T_S * delta + f_dist)
+            psi += dt / 5 * r
+        psis.append(psi)
+    return np.degrees(cmds), np.degrees(psis), np.degrees(deltas)
+
+
+def tuned_params(**kw):
+    base = dict(observer="leso", observer_bandwidth_rad_s=0.2, nomoto_gain_per_s=K_PER_S,
+                nomoto_time_constant_s=T_S, kp_per_s2=0.0025, kd_per_s=0.1, command_filter_s=2.0)
+    base.update(kw)
+    return HeadingParams(**base)
+
+
+def test_adrc_heading_step_settles_without_steady_error_under_constant_disturbance():
+    ctl = AdrcHeadingController(tuned_params(), LIM, 0.1)
+    _, psi, _ = run_heading(ctl, 20.0, 400.0, f_dist=5e-5)
+    assert psi[-1] == pytest.approx(20.0, abs=0.3)
+    assert psi.max() < 20.0 + 3.0                # little overshoot (critically damped design)
+
+
+def test_pid_heading_step_settles():
+    ctl = PidHeadingController(tuned_params(law="pid"), LIM, 0.1)
+    _, psi, _ = run_heading(ctl, 20.0, 600.0, f_dist=5e-5)
+    assert psi[-1] == pytest.approx(20.0, abs=0.5)
+
+
+@pytest.mark.parametrize("law", ["adrc", "pid"])
+@pytest.mark.parametrize("psi_d_deg", [170.0, -90.0, 1e9, float("nan"), float("inf")])
+def test_rudder_command_never_exceeds_limits(law, psi_d_deg):
+    cls = AdrcHeadingController if law == "adrc" else PidHeadingController
+    ctl = cls(tuned_params(law=law, command_filter_s=0.0), LIM, 0.1)
+    cmd, _, _ = run_heading(ctl, psi_d_deg, 60.0)
+    assert np.all(np.isfinite(cmd))
+    assert np.abs(cmd).max() <= 35.0 + 1e-9
+    assert np.abs(np.diff(cmd)).max() <= 5.0 * 0.1 + 1e-9   # rate limit per step
+
+
+def rate_limited_fraction(cmd_deg):
+    return float(np.mean(np.abs(np.diff(cmd_deg)) >= 0.5 - 1e-6))
+
+
+def test_heading_noise_does_not_keep_the_rudder_at_its_rate_limit():
+    """0.1 deg heading noise: the paper's Kd = 5 (no filter) drives the rudder at its rate limit
+    most of the time; the tuned gains with the 2 s command filter almost never."""
+    paper = AdrcHeadingController(HeadingParams(
+        observer="leso", observer_bandwidth_rad_s=None, k1_per_s=1.2, k2_per_s2=0.48,
+        k3_per_s3=0.064, kp_per_s2=0.1, kd_per_s=5.0, command_filter_s=0.0), LIM, 0.1)
+    tuned = AdrcHeadingController(tuned_params(), LIM, 0.1)
+    cmd_p, _, _ = run_heading(paper, 0.0, 300.0, noise_deg=0.1)
+    cmd_t, _, _ = run_heading(tuned, 0.0, 300.0, noise_deg=0.1)
+    assert rate_limited_fraction(cmd_p) > 0.5
+    assert rate_limited_fraction(cmd_t) < 0.02
+    assert np.std(cmd_t) < 1.0
+
+
+def test_reset_is_bumpless():
+    ctl = AdrcHeadingController(tuned_params(), LIM, 0.1)
+    ctl.reset(math.radians(10.0), 0.0, math.radians(4.0))
+    out = ctl.update(math.radians(10.0), math.radians(10.0), math.radians(4.0), 0.1)
+    assert abs(math.degrees(out.rudder_cmd_rad) - 4.0) < 0.5 + 1e-9
+
+
+def test_path_controller_refuses_unstable_observer_and_paper_preset_forces_it():
+    with pytest.raises(ConfigError, match="Routh"):
+        PathController(controller_config({"preset": "paper",
+                                          "heading": {"allow_unstable_observer": False}}))
+    ctl = PathController(controller_config({"preset": "paper"}))
+    assert ctl.cfg.heading.k3_per_s3 == 0.64
+
+
+def test_unknown_controller_key_names_the_key():
+    with pytest.raises(ConfigError, match="heading.kp_typo"):
+        controller_config({"heading": {"kp_typo": 1.0}})
+
+
+def test_reconfigure_keeps_path_and_leg():
+    ctl = PathController(controller_config({}))
+    ctl.set_path([Waypoint(0, 0), Waypoint(1000, 0), Waypoint(1000, 1000)])
+    nav = NavState(0.0, 900.0, 0.0, 0.0, 7.0, 0.0)
+    ctl.update(nav, 0.0, 0.1)
+    assert ctl.active_index == 2
+    ctl.reconfigure(controller_config({"heading": {"kp_per_s2": 0.004}}), nav, 0.0)
+    assert ctl.active_index == 2 and ctl.cfg.heading.kp_per_s2 == 0.004
