@@ -84,7 +84,7 @@ class CanServoNodeStats:
     rx_undecodable: int = 0
     commands: int = 0                 # accepted command entries for our actuator
     commands_other_actuator: int = 0
-    commands_rejected: int = 0        # non-finite values or unsupported command types
+    commands_rejected: int = 0        # non-finite/absurd values, unsupported command types
     rx_safety: int = 0                # SafetyState / ArmingStatus seen
     tx_status: int = 0
     tx_node_status: int = 0
@@ -270,6 +270,8 @@ class CanServoNode:
         if ctype == wire.COMMAND_TYPE_UNITLESS:
             wire_rad = clamp(value, -1.0, 1.0) * self.limits.angle_max_rad
         elif ctype == wire.COMMAND_TYPE_POSITION:
+            if abs(value) > math.pi:          # not a rudder angle (pydronecan saturates inf
+                return None                   # to float16's 65504): refuse, do not clamp
             wire_rad = value
         else:
             return None
