@@ -71,3 +71,27 @@ def test_kvlcc2_coarse_step_agrees(kvlcc2):
     """dt U/L = 0.017 (mmg.md 8.1) stays within 0.01 L of the fine-step advance."""
     res = turning_circle(kvlcc2, 35.0, "starboard", dt_s=0.1, heading_change_deg=200.0)
     assert res.advance_over_L == pytest.approx(3.08, abs=0.01)
+
+
+@pytest.mark.parametrize("dt_s", [0.1, 0.25])
+def test_yupeng_zigzag_conformity(yupeng, dt_s):
+    """Issue 2: 10/10 overshoot conformity (paper Eq. 4) >= 90 % against 4.3 / 8.9 deg."""
+    res = zigzag(yupeng, 10.0, "starboard", dt_s=dt_s, executions=2)
+    assert conformity(res.first_overshoot_deg, 4.3) >= 0.90
+    assert conformity(res.second_overshoot_deg, 8.9) >= 0.90
+    assert res.first_overshoot_deg == pytest.approx(4.59, abs=0.05)   # docs/vessels.md value
+
+
+def test_yupeng_tactical_diameter_in_band(yupeng):
+    res = turning_circle(yupeng, 35.0, "starboard", dt_s=0.25, heading_change_deg=360.0)
+    assert 2.5 < res.tactical_diameter_over_L < 4.5
+    assert res.tactical_diameter_over_L == pytest.approx(4.05, abs=0.05)
+    assert res.advance_over_L < 4.5                                      # IMO MSC.137(76)
+
+
+def test_yupeng_port_starboard_symmetry(yupeng):
+    """Yupeng uses the symmetric exp wake and one gamma_R: mirror-image turns in calm water."""
+    stbd = turning_circle(yupeng, 35.0, "starboard", dt_s=0.5, heading_change_deg=200.0)
+    port = turning_circle(yupeng, 35.0, "port", dt_s=0.5, heading_change_deg=200.0)
+    assert stbd.tactical_diameter_over_L == pytest.approx(port.tactical_diameter_over_L, abs=1e-9)
+    assert stbd.transfer_over_L == pytest.approx(port.transfer_over_L, abs=1e-9)
