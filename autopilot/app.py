@@ -1,0 +1,244 @@
+"""`autopilot --config FILE.yaml`: the one place that builds and wires the objects.
+
+    nav source --NavState--> ModeManager (modes + PathController) --rudder--> CanServoAdapter
+         ^                          ^   MissionStore, ParamStore
+         |                          |
+    simulator / GPS          MavlinkVehicle <--UDP/serial--> ground stations
+
+Two clocks: the control clock (monotonic on the boat; in SITL the simulator time carried
+in the nav messages, so a run may go faster than real time) times the control task and
+stamps nav samples; a wall monotonic clock times the links (heartbeats, retries, stream
+schedules, CAN), which peers judge in real time.
+
+Shutdown on SIGINT/SIGTERM: rudder amidships first (sent on the bus), then close links.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from autopilot.clock import Clock, MonotonicClock, SimFollowerClock
+from autopilot.config import AutopilotConfig, config_from_mapping
+from autopilot.configio import ConfigError, load_yaml, parse_set_value, replace_dotted
+from autopilot.control.path_controller import PathController
+from autopilot.links.can_bus import open_bus
+from autopilot.links.can_servo import CanServoAdapter
+from autopilot.links.mavlink_nav import MavlinkNavSource, NavSource
+from autopilot.links.mavlink_vehicle import MavlinkVehicle
+from autopilot.mission import MissionStore
+from autopilot.modes.auto import Auto
+from autopilot.modes.base import SEV_INFO, ModeContext
+from autopilot.modes.goto import Guided, Rtl
+from autopilot.modes.manager import ModeManager
+from autopilot.modes.simple import Hold, Manual
+from autopilot.params import ParamStore
+
+log = logging.getLogger(__name__)
+
+MAX_CONTROL_GAP_S = 2.0      # a longer gap re-seeds the active mode (observers, filters)
+SHUTDOWN_AMIDSHIPS_S = 0.3   # keep sending amidships this long before closing the bus
+
+
+def rate_table(cfg: AutopilotConfig) -> tuple[tuple[str, float], ...]:
+    """The task rates [Hz]: architecture and timing in a few lines (STYLE.md §8)."""
+    return (
+        ("read_links", 200.0),                           # nav input + GCS links + telemetry due
+        ("can_servo", 100.0),                            # drain feedback, send due command
+        ("control", 1.0 / cfg.controller.sample_s),      # mode step (control clock)
+    )
+
+
+def nav_factories() -> dict[str, Callable[..., NavSource]]:
+    """Nav sources by `nav.source` (NMEA arrives in its own issue)."""
+    def mavlink(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
+        return MavlinkNavSource(cfg.nav, clock, observe, own_sysid=cfg.mavlink.sysid)
+
+    def nmea(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
+        raise ConfigError("nav.source: nmea is not implemented yet (next issue)")
+
+    return {"mavlink": mavlink, "nmea": nmea}
+
+
+@dataclass
+class RudderView:
+    """Rudder state for telemetry (implements mavlink_vehicle.RudderState)."""
+
+    command_rad: float = 0.0
+    feedback_rad: float | None = None
+    angle_max_rad: float = math.radians(35.0)
+    healthy: bool = False
+
+
+class Autopilot:
+    """All the parts, built from one config; `run()` is the loop."""
+
+    def __init__(self, cfg: AutopilotConfig, wall_clock: Clock | None = None) -> None:
+        self.cfg = cfg
+        self.wall = wall_clock or MonotonicClock()
+        if cfg.nav.clock == "sim":
+            sim = SimFollowerClock()
+            self.control_clock: Clock = sim
+            observe: Callable[[float], None] | None = sim.observe
+            boot_s = 0.0
+        else:
+            self.control_clock = self.wall
+            observe = None
+            boot_s = self.wall.now()
+        self._stop = False
+        self._closed = False
+        self.params = ParamStore(cfg, cfg.params_path, on_change=self._apply_config)
+        self.params.load()                          # persisted PARAM_SETs over the YAML
+        cfg = self.params.config
+        self.cfg = cfg
+        self.mission = MissionStore(cfg.mission_path, cfg.mavlink.max_mission_items)
+        self.mission.load()
+        self.controller = PathController(cfg.controller)
+        self.ctx = ModeContext(self.controller, self.mission, cfg.modes)
+        self.manager = ModeManager(self.ctx, [Manual(self.ctx), Hold(self.ctx), Auto(self.ctx),
+                                              Guided(self.ctx), Rtl(self.ctx)])
+        self.rudder = RudderView(angle_max_rad=cfg.controller.rudder.angle_max_rad)
+        self.nav = nav_factories()[cfg.nav.source](cfg, self.control_clock, observe)
+        self.bus = open_bus(cfg.can)
+        self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
+        tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
+        self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.ctx, self.mission, self.params,
+                                      self.nav, self.rudder, self.wall, self.control_clock, boot_s,
+                                      tlog_path=tlog)
+        self._last_control_s: float | None = None
+        self._nav_was_ok = False
+
+    # -- configuration changes from PARAM_SET -------------------------------------------
+    def _apply_config(self, new: AutopilotConfig) -> None:
+        nav = self.nav.latest(self.control_clock.now()) if hasattr(self, "nav") else None
+        self.controller.reconfigure(new.controller, nav, self.rudder.command_rad)  # may refuse
+        self.ctx.config = new.modes
+        if hasattr(self, "nav") and hasattr(self.nav, "cfg"):
+            self.nav.cfg = new.nav           # type: ignore[attr-defined]
+        self.rudder.angle_max_rad = new.controller.rudder.angle_max_rad
+        self.cfg = new
+
+    # -- tasks ---------------------------------------------------------------------------
+    def read_links(self) -> None:
+        self.nav.service()
+        if self.ctx.frame is None and self.nav.frame is not None:
+            self.ctx.frame = self.nav.frame
+        nav = self.nav.latest(self.control_clock.now())
+        if nav is not None and self.mission.home is None and self.nav.frame is not None:
+            lat, lon = self.nav.frame.to_geodetic(nav.north_m, nav.east_m)
+            self.mission.set_home(lat, lon, 0.0)
+            self.ctx.text(SEV_INFO, "Home set from first fix")
+        self.vehicle.service()
+
+    def can_servo(self) -> None:
+        self.servo.service(self.wall.now())
+        fb = self.servo.feedback
+        self.rudder.feedback_rad = fb.angle_rad if fb is not None else None
+        self.rudder.healthy = fb is not None and not self.servo.faults
+
+    def control(self) -> None:
+        now = self.control_clock.now()
+        dt = 0.0 if self._last_control_s is None else now - self._last_control_s
+        self._last_control_s = now
+        nav = self.nav.latest(now)
+        if dt > MAX_CONTROL_GAP_S and nav is not None and self.manager.armed:
+            log.warning("control gap %.1f s: re-seeding %s", dt, self.manager.mode.name)
+            self.manager.set_mode(self.manager.mode.number, nav)
+        dt = min(max(dt, 0.0), MAX_CONTROL_GAP_S)
+        applied = self.rudder.feedback_rad if self.rudder.feedback_rad is not None else self.rudder.command_rad
+        cmd = self.manager.step(nav, now, dt, applied)
+        lim = self.cfg.controller.rudder.angle_max_rad
+        self.rudder.command_rad = max(-lim, min(lim, cmd.angle_rad)) if math.isfinite(cmd.angle_rad) else 0.0
+        self.servo.command(self.rudder.command_rad)
+
+    # -- loop ----------------------------------------------------------------------------
+    def stop(self, *_args: Any) -> None:
+        self._stop = True
+
+    def run(self) -> None:
+        """Run the tasks at their rates until stop(); then shut down cleanly."""
+        rates = dict(rate_table(self.cfg))
+        periods = {name: 1.0 / hz for name, hz in rates.items()}
+        tasks: dict[str, Callable[[], None]] = {"read_links": self.read_links,
+                                                "can_servo": self.can_servo, "control": self.control}
+        clocks = {"read_links": self.wall, "can_servo": self.wall, "control": self.control_clock}
+        next_due = {name: clocks[name].now() for name in tasks}
+        self.ctx.text(SEV_INFO, "Autopilot started")
+        try:
+            while not self._stop:
+                for name, task in tasks.items():
+                    now = clocks[name].now()
+                    if now >= next_due[name]:
+                        # skip missed periods rather than bursting (a stalled loop shows as late)
+                        next_due[name] = max(next_due[name] + periods[name], now)
+                        task()
+                wake = min(next_due["read_links"], next_due["can_servo"])
+                delay = wake - self.wall.now()
+                if delay > 0:
+                    time.sleep(min(delay, 0.005))
+        finally:
+            self.shutdown()
+
+    def shutdown(self) -> None:
+        """Rudder amidships on the bus, then close the links (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.manager.disarm()
+            self.rudder.command_rad = 0.0
+            self.servo.command(0.0)
+            end = self.wall.now() + SHUTDOWN_AMIDSHIPS_S
+            while self.wall.now() < end:
+                self.servo.service(self.wall.now())
+                time.sleep(0.02)
+        except Exception:   # noqa: BLE001  (closing must go on whatever happened)
+            log.exception("rudder amidships at shutdown")
+        for close in (self.vehicle.close, self.nav.close, self.servo.close):
+            try:
+                close()
+            except Exception:   # noqa: BLE001
+                log.exception("closing %s", close)
+
+
+def build_config(path: str, overrides: list[str]) -> AutopilotConfig:
+    """Load the YAML and apply `--set a.b.c=value` overrides."""
+    data = load_yaml(path)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        data = replace_dotted(data, key.strip(), parse_set_value(text))
+    return config_from_mapping(data, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point."""
+    p = argparse.ArgumentParser(prog="autopilot", description=__doc__.splitlines()[0])
+    p.add_argument("--config", required=True, help="autopilot YAML (configs/autopilot/sitl.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config value, e.g. --set mavlink.sysid=2")
+    p.add_argument("--log-level", default="INFO")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=getattr(logging, args.log_level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = build_config(args.config, args.set)
+        app = Autopilot(cfg)
+    except ConfigError as err:
+        print(f"autopilot: {err}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGINT, app.stop)
+    signal.signal(signal.SIGTERM, app.stop)
+    app.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

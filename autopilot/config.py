@@ -1,0 +1,89 @@
+"""The autopilot's configuration: one YAML file, composed of the sections of its parts.
+
+    mavlink:    links to ground stations, sysid, .tlog      (autopilot.links.mavlink_vehicle)
+    nav:        position/heading source and control clock    (autopilot.links.mavlink_nav)
+    can:        the CAN bus, one line                        (autopilot.links.can_bus)
+    can_servo:  the DroneCAN rudder servo link               (autopilot.links.can_servo)
+    controller: guidance + heading control, over a preset    (autopilot.control.path_controller)
+    modes:      mode settings                                (autopilot.modes.base)
+    failsafe:   failsafe settings                            (here)
+    state_dir:  mission and parameter files (relative paths: to the working directory)
+    logs_dir:   .tlog files
+
+An unknown key anywhere is an error naming the file and the key; a missing key takes
+the default. No environment variables, no home-directory files.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from autopilot.configio import ConfigError, from_mapping, load_yaml
+from autopilot.control.path_controller import ControllerConfig, controller_config
+from autopilot.links.can_bus import CanBusConfig
+from autopilot.links.can_servo import CanServoConfig
+from autopilot.links.mavlink_nav import NavConfig
+from autopilot.links.mavlink_vehicle import MavlinkConfig
+from autopilot.modes.base import ModesConfig
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """YAML section `failsafe:` (the reliability issue wires the actions)."""
+
+    gcs_enable: bool = False         # act on GCS heartbeat loss
+    gcs_timeout_s: float = 5.0       # no GCS heartbeat this long: GCS lost
+    servo_timeout_s: float = 1.0     # no servo feedback this long: rudder link lost
+
+    def __post_init__(self) -> None:
+        if self.gcs_timeout_s <= 0.0 or self.servo_timeout_s <= 0.0:
+            raise ConfigError("failsafe timeouts must be > 0")
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """The whole autopilot configuration (frozen; PARAM_SET makes a new one)."""
+
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    nav: NavConfig = field(default_factory=NavConfig)
+    can: CanBusConfig = field(default_factory=CanBusConfig)
+    can_servo: CanServoConfig = field(default_factory=CanServoConfig)
+    controller: ControllerConfig = field(default_factory=controller_config)
+    modes: ModesConfig = field(default_factory=ModesConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    state_dir: str = "state"
+    logs_dir: str = "logs"
+
+    @property
+    def mission_path(self) -> Path:
+        return Path(self.state_dir) / "mission.json"
+
+    @property
+    def params_path(self) -> Path:
+        return Path(self.state_dir) / "params.json"
+
+
+def config_from_mapping(data: dict[str, Any], where: str = "") -> AutopilotConfig:
+    """Build the AutopilotConfig from a parsed YAML mapping.
+
+    The `controller:` section is laid over its preset (controller_config); every other
+    section goes through the strict loader.
+
+    Raises:
+        ConfigError: unknown key, wrong type or out-of-range value (message names the key).
+    """
+    data = dict(data)
+    ctl = data.pop("controller", None)
+    prefix = f"{where}: " if where else ""
+    if ctl is not None and not isinstance(ctl, dict):
+        raise ConfigError(f"{prefix}controller: expected a mapping")
+    controller = controller_config(ctl, f"{prefix}controller")
+    cfg = from_mapping(AutopilotConfig, data, where)
+    return AutopilotConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__},
+                              "controller": controller})
+
+
+def load_config(path: str | Path) -> AutopilotConfig:
+    """Load the one file named on the command line."""
+    return config_from_mapping(load_yaml(path), str(path))

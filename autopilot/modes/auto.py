@@ -1,0 +1,129 @@
+"""AUTO: fly the stored mission from its current item with the path controller.
+
+The mission is cut into a *segment*: the NAV_WAYPOINTs from the current item up to
+the end or to the first NAV_RETURN_TO_LAUNCH (which adds home as the last point).
+DO_CHANGE_SPEED items apply when the waypoint after them becomes active. Items the
+boat does not understand are skipped with a STATUSTEXT. The path given to the
+controller starts at the boat's position (index 0), so path index i >= 1 maps to a
+mission seq through `Segment.seqs`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from autopilot.geo import LocalFrame
+from autopilot.mission import (CMD_DO_CHANGE_SPEED, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_WAYPOINT,
+                               MissionItem)
+from autopilot.modes.base import AUTO, HOLD, SEV_INFO, SEV_WARNING, Mode
+from autopilot.types import NavState, RudderCommand, Waypoint
+
+
+@dataclass
+class Segment:
+    """Waypoints to steer through and, per waypoint, its mission seq and preceding DO items."""
+
+    waypoints: list[Waypoint] = field(default_factory=list)
+    seqs: list[int] = field(default_factory=list)
+    do_items: list[list[int]] = field(default_factory=list)   # seqs of DO items before each wp
+    skipped: list[int] = field(default_factory=list)
+
+
+def build_segment(items: tuple[MissionItem, ...], start_seq: int, frame: LocalFrame,
+                  home_local: tuple[float, float] | None) -> Segment:
+    """Cut the mission into the segment that starts at start_seq (see module doc)."""
+    seg = Segment()
+    pending: list[int] = []
+    for seq in range(max(start_seq, 1), len(items)):
+        item = items[seq]
+        if item.command == CMD_NAV_WAYPOINT:
+            n, e = frame.to_local(item.lat_deg, item.lon_deg)
+            acc = item.param2 if math.isfinite(item.param2) and item.param2 > 0.0 else None
+            seg.waypoints.append(Waypoint(n, e, acc))
+            seg.seqs.append(seq)
+            seg.do_items.append(pending)
+            pending = []
+        elif item.command == CMD_NAV_RETURN_TO_LAUNCH:
+            if home_local is not None:
+                seg.waypoints.append(Waypoint(home_local[0], home_local[1], None))
+                seg.seqs.append(seq)
+                seg.do_items.append(pending)
+            else:
+                seg.skipped.append(seq)
+            break
+        elif item.command == CMD_DO_CHANGE_SPEED:
+            pending.append(seq)
+        else:
+            seg.skipped.append(seq)
+    return seg
+
+
+class Auto(Mode):
+    """The mission with the paper's guidance and ADRC (through PathController)."""
+
+    number, name = AUTO, "AUTO"
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        self._seg = Segment()
+        self._active = 1
+
+    def enter(self, nav: NavState | None) -> bool:
+        ctx = self.ctx
+        if nav is None or ctx.frame is None:
+            self.refusal = "AUTO: no position"
+            return False
+        if ctx.mission.total == 0:
+            self.refusal = "AUTO: no mission"
+            return False
+        if ctx.mission_complete:              # a finished mission starts again from item 1
+            ctx.mission.set_current(1)
+            ctx.mission_complete = False
+        seg = build_segment(ctx.mission.items, ctx.mission.current_seq, ctx.frame, ctx.home_local())
+        if not seg.waypoints:
+            self.refusal = "AUTO: no waypoint from current item"
+            return False
+        for seq in seg.skipped:
+            ctx.text(SEV_WARNING, f"Skipping unsupported mission item {seq}")
+        self._seg = seg
+        path = [Waypoint(nav.north_m, nav.east_m)] + seg.waypoints
+        ctx.controller.set_path(path, active_index=1)
+        ctx.controller.reset(nav, ctx.rudder_applied_rad)
+        self._activate(1)
+        return True
+
+    def _activate(self, index: int) -> None:
+        ctx = self.ctx
+        self._active = index
+        i = index - 1
+        if not 0 <= i < len(self._seg.seqs):
+            return
+        for do_seq in self._seg.do_items[i]:
+            item = ctx.mission.items[do_seq]
+            if math.isfinite(item.param2) and item.param2 > 0.0:
+                ctx.target_speed_mps = item.param2
+                ctx.text(SEV_INFO, f"Target speed {item.param2:.1f} m/s")
+        ctx.mission.set_current(self._seg.seqs[i])
+
+    def update(self, nav: NavState | None, now_s: float, dt: float) -> RudderCommand:
+        ctx = self.ctx
+        assert nav is not None
+        out = ctx.controller.update(nav, ctx.rudder_applied_rad, dt)
+        ctx.last_output = out
+        for index in out.reached:
+            if 1 <= index <= len(self._seg.seqs):
+                seq = self._seg.seqs[index - 1]
+                ctx.reached(seq)
+                ctx.text(SEV_INFO, f"Reached waypoint #{seq}")
+        if out.finished:
+            ctx.mission_complete = True
+            ctx.text(SEV_INFO, "Mission complete")
+            ctx.request_mode(HOLD)
+        elif out.active_index != self._active:
+            self._activate(out.active_index)
+        return RudderCommand(angle_rad=out.rudder_cmd_rad, stamp_s=now_s)
+
+    @property
+    def active_seq(self) -> int | None:
+        i = self._active - 1
+        return self._seg.seqs[i] if 0 <= i < len(self._seg.seqs) else None

@@ -1,0 +1,30 @@
+# SITL on this machine: GCS over loopback UDP, position from the simulator over MAVLink,
+# rudder through the simulated DroneCAN servo on an interface-local IPv6 multicast group.
+#   autopilot --config configs/autopilot/sitl.yaml
+#   sim-bridge servo --can-interface udp_multicast --can-channel ff01::6472:6f6e:6563:616e \
+#       --can-port 43200 --vessel configs/vessels/kvlcc2.yaml
+mavlink:
+  sysid: 1
+  links:
+    - udpout:127.0.0.1:14550      # QGroundControl / MAVProxy / MAVSDK listen here
+    - udpin:127.0.0.1:14551       # a second GCS or script may connect here
+  tlog: true
+nav:
+  source: mavlink
+  url: udpin:127.0.0.1:14660      # the simulator sends GLOBAL_POSITION_INT + ATTITUDE here
+  clock: sim                      # control time = simulator time (time_boot_ms)
+  stale_after_s: 1.0
+can:
+  interface: udp_multicast
+  channel: "ff01::6472:6f6e:6563:616e"
+  port: 43200
+  hop_limit: 0
+can_servo:
+  node_id: 10
+  servo_node_id: 20
+controller:
+  preset: default
+modes:
+  initial_mode: 4                 # HOLD
+state_dir: out/sitl/state
+logs_dir: out/sitl/logs

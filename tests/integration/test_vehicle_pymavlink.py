@@ -1,0 +1,102 @@
+"""The autopilot process against a pymavlink ground station over loopback UDP.
+
+Position comes from the kinematic feeder of vehicle_harness (moves straight to the
+current item; not a ship model), with time_boot_ms carrying feeder time at 10x real time.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
+from vehicle_harness import Client, Feeder, VehicleProcess, download, mission_items, upload
+
+pytestmark = pytest.mark.timeout(60)
+
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_ARM = 400
+
+
+@pytest.fixture
+def vehicle(tmp_path):
+    v = VehicleProcess(tmp_path).start()
+    feeder = Feeder(v.nav_port, v.gcs2_port, speed_mps=20.0, sim_dt_s=0.5, real_dt_s=0.025)
+    feeder.start()
+    client = Client(v.gcs_port)
+    yield v, feeder, client
+    client.close()
+    feeder.stop()
+    rc = v.stop()
+    assert rc == 0, v.log_text()[-3000:]
+
+
+def test_identity_commands_mission_params_and_auto(vehicle):
+    v, feeder, client = vehicle
+    hb = client.wait_heartbeat()
+    assert (hb.type, hb.autopilot, hb.get_srcComponent()) == (11, 3, 1)
+    assert hb.custom_mode == 4 and hb.base_mode & 1
+
+    # AUTOPILOT_VERSION via REQUEST_MESSAGE: ACK addressed to us, then the message
+    ack = client.command(MAV_CMD_REQUEST_MESSAGE, 148)
+    assert ack.result == 0 and (ack.target_system, ack.target_component) == (255, 190)
+    ver = client.recv("AUTOPILOT_VERSION", 3.0)
+    assert ver is not None and ver.capabilities & 4 and ver.capabilities & 8192
+
+    # unknown command: UNSUPPORTED, and a retransmission is answered again
+    assert client.command(31999, 1.0).result == 3
+    assert client.command(31999, 1.0, confirmation=1).result == 3
+    # NaN params do not break anything
+    assert client.command(MAV_CMD_REQUEST_MESSAGE, math.nan).result == 3
+
+    # mission upload (home + 6) and download back identical
+    items = mission_items(6)
+    ack = upload(client, items)
+    assert ack is not None and ack.type == 0, ack
+    got = download(client)
+    assert len(got) == 7
+    for it, m in zip(items[1:], got[1:]):
+        assert (m.command, m.frame, m.x, m.y, m.z) == (it["command"], it["frame"], int(round(it["lat"] * 1e7)),
+                                                       int(round(it["lon"] * 1e7)), it["z"])
+        assert m.param2 == it["p"][1] and math.isnan(m.param4)
+    assert got[1].current == 1
+
+    # parameters: list, read, set (echo with the value in effect), refused set keeps old
+    client.conn.mav.param_request_list_send(1, 1)
+    values = {}
+    count = None
+    end = time.monotonic() + 5
+    while time.monotonic() < end and (count is None or len(values) < count):
+        m = client.recv("PARAM_VALUE", 1.0)
+        if m is not None:
+            values[m.param_index] = m
+            count = m.param_count
+    assert count is not None and len(values) == count and set(values) == set(range(count))
+    names = {m.param_id for m in values.values()}
+    assert "WP_RADIUS" in names and all(len(n) <= 16 for n in names)
+    client.conn.mav.param_set_send(1, 1, b"WP_RADIUS", 123.0, 9)
+    pv = client.recv("PARAM_VALUE", 3.0, lambda m: m.param_id == "WP_RADIUS")
+    assert pv is not None and pv.param_value == pytest.approx(123.0)
+    client.conn.mav.param_set_send(1, 1, b"WP_RADIUS", -5.0, 9)
+    pv = client.recv("PARAM_VALUE", 3.0, lambda m: m.param_id == "WP_RADIUS")
+    assert pv is not None and pv.param_value == pytest.approx(123.0)
+
+    # mode AUTO, arm: the boat goes round the mission, every item reported reached once
+    feeder.waypoints = {i: (it["lat"], it["lon"]) for i, it in enumerate(items)}
+    time.sleep(0.5)
+    assert client.command(MAV_CMD_DO_SET_MODE, 1, 10).result == 0
+    assert client.command(MAV_CMD_ARM, 1).result == 0
+    hb = client.recv("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1 and m.base_mode & 128)
+    assert hb is not None and hb.custom_mode == 10
+    end = time.monotonic() + 30
+    while time.monotonic() < end and feeder.reached[-1:] != [6]:
+        time.sleep(0.1)
+    assert feeder.reached == [1, 2, 3, 4, 5, 6], (feeder.reached, feeder.texts)
+    mc = client.recv("MISSION_CURRENT", 3.0, lambda m: m.mission_state == 5)
+    assert mc is not None and mc.seq == 6 and mc.total == 6
+    hb = client.recv("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 4)
+    assert hb is not None, "did not switch to HOLD at the end of the mission"
