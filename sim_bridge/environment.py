@@ -1,0 +1,225 @@
+"""Wind, second-order wave drift and current, as functions of time (mmg.md section 6).
+
+Conventions (mmg.md 1.1 and 6): earth angles clockwise from north; loads in body axes
+about midship, X forward, Y to starboard, N bow-to-starboard.
+
+- Wind (paper Eq. 25) comes FROM `direction_from(t)`; coefficients from Blendermann
+  (1994) as given in MSS (mmg.md 6.1 b), with the vessel's `windage:` row. The
+  apparent wind uses the ship's velocity over ground.
+- Waves (paper Eq. 26) with g and L^2 restored (mmg.md 6.2). The paper's "encounter
+  angle" chi is read as mu = psi_wave_to - psi, the propagation direction relative
+  to the heading (0 = following, 180 deg = head seas); with `reference: heading`
+  (default, the paper's literal reading) chi(t) is that relative angle; with
+  `reference: earth` chi(t) is the earth-fixed propagation direction and
+  mu = chi - psi. Amplitude is a scenario choice (default 1.0 m, H = 2 m).
+- Current flows TOWARDS `direction_to(t)`; it moves the ship through the kinematics
+  (water-relative state, mmg.md 6.3).
+
+Randomness: optional wind gusts, a first-order Gauss-Markov speed perturbation driven
+by the `np.random.Generator` passed in (seed from the scenario), advanced once per step.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from autopilot.configio import ConfigError
+from autopilot.units import G_MPS2
+from sim_bridge.mmg import ExternalLoads, ShipState
+from sim_bridge.vessel import VesselParams, Windage
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Sinusoid:
+    """Angle schedule mean + amplitude sin(omega t) [deg, deg, rad/s] (the paper's form)."""
+
+    mean_deg: float = 0.0
+    amplitude_deg: float = 0.0
+    omega_rad_s: float = 0.0
+
+    def at(self, t_s: float) -> float:
+        """Angle at time t_s [rad]."""
+        return math.radians(self.mean_deg + self.amplitude_deg * math.sin(self.omega_rad_s * t_s))
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """Paper: 10 m/s from 30 sin(0.02 t) + 45 deg."""
+
+    enabled: bool = False
+    speed_mps: float = 10.0
+    direction_from: Sinusoid = field(default_factory=lambda: Sinusoid(45.0, 30.0, 0.02))
+    gust_std_mps: float = 0.0        # 0 = no gusts (deterministic)
+    gust_time_constant_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.speed_mps < 0.0 or self.gust_std_mps < 0.0 or self.gust_time_constant_s <= 0.0:
+            raise ConfigError("wind: speed_mps, gust_std_mps >= 0 and gust_time_constant_s > 0")
+
+
+@dataclass(frozen=True)
+class WaveConfig:
+    """Paper: lambda = 83 m, encounter angle 135 - 30 sin(0.02 t) deg; amplitude our choice."""
+
+    enabled: bool = False
+    length_m: float = 83.0
+    amplitude_m: float = 1.0         # DECISION (paper gives none): H = 2 m, docs/vessels.md
+    encounter_angle: Sinusoid = field(default_factory=lambda: Sinusoid(135.0, -30.0, 0.02))
+    reference: Literal["heading", "earth"] = "heading"
+
+    def __post_init__(self) -> None:
+        if self.length_m <= 0.0 or self.amplitude_m < 0.0:
+            raise ConfigError("waves: length_m > 0 and amplitude_m >= 0 expected")
+
+
+@dataclass(frozen=True)
+class CurrentConfig:
+    """Paper: 1.0 m/s towards 10 sin(0.005 t) + 45 deg."""
+
+    enabled: bool = False
+    speed_mps: float = 1.0
+    direction_to: Sinusoid = field(default_factory=lambda: Sinusoid(45.0, 10.0, 0.005))
+
+
+@dataclass(frozen=True)
+class EnvironmentConfig:
+    """YAML section `environment:` of a scenario (all parts disabled by default: calm water)."""
+
+    wind: WindConfig = field(default_factory=WindConfig)
+    waves: WaveConfig = field(default_factory=WaveConfig)
+    current: CurrentConfig = field(default_factory=CurrentConfig)
+
+
+def relative_wind(speed_mps: float, from_rad: float, psi_rad: float,
+                  u_ground_mps: float, v_ground_mps: float) -> tuple[float, float]:
+    """Apparent wind speed and angle (mmg.md 6.1).
+
+    Args:
+        speed_mps: true wind speed. from_rad: direction the true wind comes FROM (earth).
+        psi_rad: heading. u_ground_mps, v_ground_mps: ship velocity over ground, body axes.
+    Returns:
+        (V_A [m/s], gamma_A [rad]): gamma_A is where the apparent wind comes from relative
+        to the bow, 0 = head wind, +pi/2 = from starboard.
+    """
+    ax = -speed_mps * math.cos(from_rad - psi_rad) - u_ground_mps
+    ay = -speed_mps * math.sin(from_rad - psi_rad) - v_ground_mps
+    return math.hypot(ax, ay), math.atan2(-ay, -ax)
+
+
+def blendermann_coefficients(gamma_rad: float, w: Windage,
+                             length_overall_m: float) -> tuple[float, float, float]:
+    """Blendermann (1994) C_X, C_Y, C_N (mmg.md 6.1 b; C_N with |gamma| so that it is odd).
+
+    Args:
+        gamma_rad: apparent wind angle (from), 0 = head wind, +pi/2 from starboard.
+        w: windage row. length_overall_m: L_oa [m] (lever of C_N).
+    Returns:
+        (C_X, C_Y, C_N): C_X < 0 for head wind, C_Y < 0 for wind from starboard, C_N odd.
+    """
+    c_dl = w.c_dl_bow if abs(gamma_rad) <= 0.5 * math.pi else w.c_dl_stern
+    c_dl_ratio = c_dl * w.frontal_area_m2 / w.lateral_area_m2 if w.lateral_area_m2 > 0 else 0.0
+    s2 = math.sin(2.0 * gamma_rad) ** 2
+    den = 1.0 - 0.5 * w.delta_b * (1.0 - c_dl_ratio / w.c_dt) * s2
+    c_x = -c_dl * math.cos(gamma_rad) / den
+    c_y = -w.c_dt * math.sin(gamma_rad) / den
+    c_n = (w.centroid_forward_m / length_overall_m - 0.18 * (abs(gamma_rad) - 0.5 * math.pi)) * c_y
+    return c_x, c_y, c_n
+
+
+def wind_loads(v_a_mps: float, gamma_rad: float, params: VesselParams) -> tuple[float, float, float]:
+    """Wind force and moment about midship (paper Eq. 25 with Blendermann coefficients).
+
+    Returns:
+        (X [N], Y [N], N [N m]).
+    """
+    w = params.windage
+    l_oa = params.length_overall_m
+    c_x, c_y, c_n = blendermann_coefficients(gamma_rad, w, l_oa)
+    q = 0.5 * w.rho_air_kg_m3 * v_a_mps * v_a_mps
+    return q * w.frontal_area_m2 * c_x, q * w.lateral_area_m2 * c_y, q * w.lateral_area_m2 * l_oa * c_n
+
+
+def wave_drift_coefficients(lambda_over_l: float) -> tuple[float, float, float]:
+    """Daidola-type polynomials C_Xw, C_Yw, C_Nw (mmg.md 6.2), lam/L clipped to [0.2, 1.2]."""
+    x = min(max(lambda_over_l, 0.2), 1.2)
+    return (0.05 - 0.2 * x + 0.75 * x * x - 0.51 * x ** 3,
+            0.46 + 6.83 * x - 15.65 * x * x + 8.44 * x ** 3,
+            -0.11 + 0.68 * x - 0.79 * x * x + 0.21 * x ** 3)
+
+
+def wave_drift_loads(amplitude_m: float, length_m: float, mu_rad: float,
+                     params: VesselParams) -> tuple[float, float, float]:
+    """Mean second-order wave drift (paper Eq. 26 with g and L^2, mmg.md 6.2).
+
+    Args:
+        amplitude_m: wave amplitude a = H/2. length_m: wave length. mu_rad: propagation
+            direction relative to the heading (0 following, pi head seas).
+    Returns:
+        (X [N], Y [N], N [N m]): head seas give X < 0, waves travelling to port
+        (mu = -pi/2) give Y < 0.
+    """
+    L = params.principal.length_m
+    cx, cy, cn = wave_drift_coefficients(length_m / L)
+    q = 0.5 * params.principal.rho_kg_m3 * G_MPS2 * L * amplitude_m * amplitude_m
+    return q * math.cos(mu_rad) * cx, q * math.sin(mu_rad) * cy, q * L * math.sin(mu_rad) * cn
+
+
+class Environment:
+    """Time-varying wind, waves and current for one scenario.
+
+    Args:
+        cfg: the scenario's `environment:` section. rng: seeded generator (gusts).
+    """
+
+    def __init__(self, cfg: EnvironmentConfig, rng: np.random.Generator | None = None) -> None:
+        self.cfg = cfg
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.gust_mps = 0.0
+
+    def advance(self, t_s: float, dt: float) -> None:
+        """Advance the random gust state by dt (exact discretisation of Gauss-Markov)."""
+        w = self.cfg.wind
+        if w.enabled and w.gust_std_mps > 0.0:
+            a = math.exp(-dt / w.gust_time_constant_s)
+            self.gust_mps = a * self.gust_mps + w.gust_std_mps * math.sqrt(1.0 - a * a) * float(
+                self.rng.standard_normal())
+
+    def current_ne(self, t_s: float) -> tuple[float, float]:
+        """Current velocity (north, east) [m/s] at t_s."""
+        c = self.cfg.current
+        if not c.enabled:
+            return 0.0, 0.0
+        d = c.direction_to.at(t_s)
+        return c.speed_mps * math.cos(d), c.speed_mps * math.sin(d)
+
+    def wave_mu(self, t_s: float, psi_rad: float) -> float:
+        """Wave propagation direction relative to the heading [rad] (see module doc)."""
+        wv = self.cfg.waves
+        chi = wv.encounter_angle.at(t_s)
+        return chi if wv.reference == "heading" else chi - psi_rad
+
+    def loads(self, t_s: float, state: ShipState, params: VesselParams) -> ExternalLoads:
+        """Loads about midship and current at t_s for the given state (held over a step)."""
+        cn, ce = self.current_ne(t_s)
+        psi = state.psi_rad
+        c, s = math.cos(psi), math.sin(psi)
+        x = y = n = 0.0
+        w = self.cfg.wind
+        if w.enabled:
+            # ground velocity in body axes = water-relative + current
+            ug = state.u_mps + cn * c + ce * s
+            vg = state.v_mps - cn * s + ce * c
+            va, gam = relative_wind(w.speed_mps + self.gust_mps, w.direction_from.at(t_s), psi, ug, vg)
+            wx, wy, wn = wind_loads(va, gam, params)
+            x, y, n = x + wx, y + wy, n + wn
+        wv = self.cfg.waves
+        if wv.enabled:
+            dx, dy, dn = wave_drift_loads(wv.amplitude_m, wv.length_m, self.wave_mu(t_s, psi), params)
+            x, y, n = x + dx, y + dy, n + dn
+        return ExternalLoads(x, y, n, cn, ce)
