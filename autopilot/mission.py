@@ -17,7 +17,7 @@ import math
 import os
 import tempfile
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from autopilot.geo import valid_lat_lon
@@ -213,7 +213,10 @@ class MissionStore:
         if not 0 <= seq < len(self.items):
             return None
         if seq == 0 and self.home is not None:
-            return home_item(*self.home)
+            # home's position in the stored slot; frame/params/z as uploaded, so a plan
+            # whose planned home is the vehicle's home downloads back identical
+            lat, lon, _alt = self.home
+            return replace(self.items[0], x=int(round(lat * 1e7)), y=int(round(lon * 1e7)))
         return self.items[seq]
 
     # ---- changes (each persists) ----
