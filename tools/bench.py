@@ -1,0 +1,76 @@
+#!/usr/bin/env python3
+"""Micro-benchmarks: `python tools/bench.py --json` prints ONE JSON object.
+
+Registry: BENCHMARKS is a list of (key, fn); each fn returns a dict of JSON-able values
+(its main number under `key`, plus any context such as the step it used). To add a
+benchmark (`controller_step_us`, `can_latency_p50_ms`, ...) write a function and append it.
+Wall-clock timing is fine here: tools/ is outside the simulated-time core.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+SIM_STEP_S = 0.1      # the plant step in SITL (10 Hz lockstep with the controller)
+
+
+def bench_sim_real_time_factor() -> dict[str, object]:
+    """Simulated seconds per wall second: Yupeng, wind + waves + current on, dt = 0.1 s, one core."""
+    from sim_bridge.environment import (CurrentConfig, Environment, EnvironmentConfig, WaveConfig,
+                                        WindConfig)
+    from sim_bridge.mmg import ShipState
+    from sim_bridge.simulator import VesselSimulator
+    from sim_bridge.vessel import load_vessel
+
+    params = load_vessel(ROOT / "configs" / "vessels" / "yupeng.yaml")
+    cfg = EnvironmentConfig(wind=WindConfig(enabled=True, gust_std_mps=1.0),
+                            waves=WaveConfig(enabled=True), current=CurrentConfig(enabled=True))
+    steps = 20000
+    best = math.inf
+    for _ in range(3):
+        sim = VesselSimulator(params, Environment(cfg, np.random.default_rng(1)),
+                              ShipState(u_mps=7.2), SIM_STEP_S)
+        cmds = [math.radians(10.0) * math.sin(0.01 * k * SIM_STEP_S) for k in range(steps)]
+        t0 = time.perf_counter()
+        for c in cmds:
+            sim.step(c)
+        best = min(best, time.perf_counter() - t0)
+    return {"sim_real_time_factor": round(steps * SIM_STEP_S / best, 1), "sim_step_s": SIM_STEP_S,
+            "sim_step_us": round(best / steps * 1e6, 2)}
+
+
+BENCHMARKS: list[tuple[str, Callable[[], dict[str, object]]]] = [
+    ("sim_real_time_factor", bench_sim_real_time_factor),
+]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--only", nargs="*", help="run only these keys")
+    args = ap.parse_args(argv)
+    out: dict[str, object] = {}
+    for key, fn in BENCHMARKS:
+        if args.only and key not in args.only:
+            continue
+        out.update(fn())
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:<24} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
