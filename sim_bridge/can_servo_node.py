@@ -116,6 +116,7 @@ class CanServoNode:
         self._timed_out = False
         self._new_command = False
         self._speed_rad_s = 0.0
+        self._status_msg = wire.make_status(cfg.actuator_id, 0.0)
         self.safety_off: bool | None = None   # last SafetyState seen (None: none yet)
         self.armed: bool | None = None
         self._closed = False
@@ -299,8 +300,11 @@ class CanServoNode:
                 nxt = self._next_status_s + 1.0 / cfg.status_rate_hz
                 self._next_status_s = nxt if nxt > now_s else now_s + 1.0 / cfg.status_rate_hz
             sign = 1.0 if cfg.starboard_positive else -1.0
-            msg = wire.make_status(cfg.actuator_id, sign * self.servo.angle_rad,
-                                   speed_rad_s=sign * self._speed_rad_s)
+            # One Status object reused: building a pydronecan message costs more than
+            # encoding it (latency, docs/can.md section 8).
+            msg = self._status_msg
+            msg.position = sign * self.servo.angle_rad
+            msg.speed = sign * self._speed_rad_s
             self._send(msg, cfg.status_priority, ("msg", wire.DTID_ACTUATOR_STATUS), "tx_status")
         if now_s >= self._next_node_status_s:
             nxt = self._next_node_status_s + 1.0
