@@ -28,17 +28,18 @@ from autopilot.clock import Clock, MonotonicClock, SimFollowerClock
 from autopilot.config import AutopilotConfig, config_from_mapping
 from autopilot.configio import ConfigError, load_yaml, parse_set_value, replace_dotted
 from autopilot.control.path_controller import PathController
-from autopilot.links.can_bus import open_bus
+from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
 from autopilot.links.mavlink_nav import MavlinkNavSource, NavSource
 from autopilot.links.mavlink_vehicle import MavlinkVehicle
 from autopilot.mission import MissionStore
 from autopilot.modes.auto import Auto
-from autopilot.modes.base import SEV_INFO, ModeContext
+from autopilot.modes.base import HOLD, SEV_CRITICAL, SEV_INFO, ModeContext
 from autopilot.modes.goto import Guided, Rtl
 from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
 from autopilot.params import ParamStore
+from autopilot.types import RudderCommand
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +113,7 @@ class Autopilot:
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
                                       tlog_path=tlog)
         self._last_control_s: float | None = None
+        self.control_errors = 0
         self._nav_was_ok = False
 
     # -- configuration changes from PARAM_SET -------------------------------------------
@@ -152,7 +154,15 @@ class Autopilot:
             self.manager.set_mode(self.manager.mode.number, nav)
         dt = min(max(dt, 0.0), MAX_CONTROL_GAP_S)
         applied = self.rudder.feedback_rad if self.rudder.feedback_rad is not None else self.rudder.command_rad
-        cmd = self.manager.step(nav, now, dt, applied)
+        try:
+            cmd = self.manager.step(nav, now, dt, applied)
+        except Exception:   # noqa: BLE001  (a control fault must not kill the process)
+            self.control_errors += 1
+            failed = self.manager.mode.name
+            log.exception("control step in %s failed: HOLD", failed)
+            self.manager.set_mode(HOLD, nav)
+            self.ctx.text(SEV_CRITICAL, f"{failed}: control fault, HOLD")
+            cmd = RudderCommand(0.0, now)
         lim = self.cfg.controller.rudder.angle_max_rad
         self.rudder.command_rad = max(-lim, min(lim, cmd.angle_rad)) if math.isfinite(cmd.angle_rad) else 0.0
         self.servo.command(self.rudder.command_rad)
@@ -231,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = build_config(args.config, args.set)
         app = Autopilot(cfg)
-    except ConfigError as err:
+    except (ConfigError, CanBusError) as err:
         print(f"autopilot: {err}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, app.stop)

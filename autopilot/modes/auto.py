@@ -26,7 +26,26 @@ class Segment:
     waypoints: list[Waypoint] = field(default_factory=list)
     seqs: list[int] = field(default_factory=list)
     do_items: list[list[int]] = field(default_factory=list)   # seqs of DO items before each wp
+    merged: list[list[int]] = field(default_factory=list)     # repeats of each wp, reached with it
     skipped: list[int] = field(default_factory=list)
+
+    def append(self, wp: Waypoint, seq: int, pending: list[int]) -> None:
+        if self.waypoints and math.hypot(wp.north_m - self.waypoints[-1].north_m,
+                                         wp.east_m - self.waypoints[-1].east_m) < MIN_LEG_M:
+            self.merged[-1].append(seq)         # a zero-length leg: reached with the previous
+            self.do_items[-1].extend(pending)
+            return
+        self.waypoints.append(wp)
+        self.seqs.append(seq)
+        self.do_items.append(pending)
+        self.merged.append([])
+
+    def pop_front(self) -> tuple[int, list[int], list[int]]:
+        self.waypoints.pop(0)
+        return self.seqs.pop(0), self.merged.pop(0), self.do_items.pop(0)
+
+
+MIN_LEG_M = 1.0     # shorter legs are degenerate for the guidance (Path refuses them)
 
 
 def build_segment(items: tuple[MissionItem, ...], start_seq: int, frame: LocalFrame,
@@ -39,15 +58,11 @@ def build_segment(items: tuple[MissionItem, ...], start_seq: int, frame: LocalFr
         if item.command == CMD_NAV_WAYPOINT:
             n, e = frame.to_local(item.lat_deg, item.lon_deg)
             acc = item.param2 if math.isfinite(item.param2) and item.param2 > 0.0 else None
-            seg.waypoints.append(Waypoint(n, e, acc))
-            seg.seqs.append(seq)
-            seg.do_items.append(pending)
+            seg.append(Waypoint(n, e, acc), seq, pending)
             pending = []
         elif item.command == CMD_NAV_RETURN_TO_LAUNCH:
             if home_local is not None:
-                seg.waypoints.append(Waypoint(home_local[0], home_local[1], None))
-                seg.seqs.append(seq)
-                seg.do_items.append(pending)
+                seg.append(Waypoint(home_local[0], home_local[1], None), seq, pending)
             else:
                 seg.skipped.append(seq)
             break
@@ -85,6 +100,18 @@ class Auto(Mode):
             return False
         for seq in seg.skipped:
             ctx.text(SEV_WARNING, f"Skipping unsupported mission item {seq}")
+        # the boat may sit on the first waypoint (e.g. resumed after a restart there)
+        while seg.waypoints and math.hypot(seg.waypoints[0].north_m - nav.north_m,
+                                           seg.waypoints[0].east_m - nav.east_m) < MIN_LEG_M:
+            seq, merged, _do = seg.pop_front()
+            for s in [seq] + merged:
+                ctx.reached(s)
+            if seg.seqs:
+                ctx.mission.set_current(seg.seqs[0])
+        if not seg.waypoints:
+            ctx.mission_complete = True
+            self.refusal = "AUTO: mission already complete"
+            return False
         self._seg = seg
         path = [Waypoint(nav.north_m, nav.east_m)] + seg.waypoints
         ctx.controller.set_path(path, active_index=1)
@@ -113,7 +140,8 @@ class Auto(Mode):
         for index in out.reached:
             if 1 <= index <= len(self._seg.seqs):
                 seq = self._seg.seqs[index - 1]
-                ctx.reached(seq)
+                for s in [seq] + self._seg.merged[index - 1]:
+                    ctx.reached(s)
                 ctx.text(SEV_INFO, f"Reached waypoint #{seq}")
         if out.finished:
             ctx.mission_complete = True

@@ -34,7 +34,13 @@ class ModeManager:
             return False, f"mode {number} not supported"
         if new.requires_position and nav is None:
             return False, f"{new.name}: no position"
-        if not new.enter(nav):
+        try:
+            entered = new.enter(nav)
+        except (ValueError, RuntimeError, ArithmeticError) as err:   # e.g. a degenerate path
+            log.warning("%s refused: %s", new.name, err)
+            new.refusal = f"{new.name}: {err}"[:50]
+            entered = False
+        if not entered:
             return False, new.refusal or f"{new.name} refused"
         if new is not self.mode:
             self.mode.exit()
@@ -49,8 +55,9 @@ class ModeManager:
         if not force and self.ctx.config.require_position_to_arm and nav is None:
             return False, "Arm: no position"
         if self.mode.requires_position:
-            if nav is None or not self.mode.enter(nav):
-                return False, self.mode.refusal or "Arm: mode needs position"
+            ok, why = self.set_mode(self.mode.number, nav)   # re-enter: seed from the present state
+            if not ok:
+                return False, why or "Arm: mode needs position"
         self.armed = True
         return True, ""
 

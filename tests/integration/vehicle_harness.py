@@ -127,6 +127,7 @@ class Feeder(threading.Thread):
         self.texts: list[str] = []
         self.armed = False
         self.mode = -1
+        self.last_heartbeat = -1e9
         self.lat, self.lon = start
         self.heading_rad = 0.0
         self.speed_mps = speed_mps
@@ -157,6 +158,7 @@ class Feeder(threading.Thread):
                 return
             t = m.get_type()
             if t == "HEARTBEAT" and m.get_srcComponent() == 1:
+                self.last_heartbeat = time.monotonic()
                 self.armed = bool(m.base_mode & 128)
                 self.mode = m.custom_mode
             elif t == "MISSION_CURRENT":
@@ -170,7 +172,8 @@ class Feeder(threading.Thread):
 
     def step(self) -> None:
         self.t_s += self.sim_dt_s
-        moving = self.armed and self.mode == 10
+        # the boat stops when the vehicle is silent (e.g. while it restarts)
+        moving = self.armed and self.mode == 10 and time.monotonic() - self.last_heartbeat < 1.5
         target = self.waypoints.get(self.current_seq) if moving else None
         if target is not None:
             dn = (target[0] - self.lat) * 111_320.0
@@ -223,6 +226,13 @@ class Client:
             if m.get_type() in types and (cond is None or cond(m)):
                 return m
         return None
+
+    def drain(self) -> int:
+        """Discard everything queued (e.g. before a restart), return how many."""
+        n = 0
+        while self.conn.recv_msg() is not None:
+            n += 1
+        return n
 
     def heartbeat(self) -> None:
         self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
