@@ -131,6 +131,7 @@ def register_identify(sub: argparse._SubParsersAction) -> None:
 SUBCOMMANDS: list[tuple[str, Callable[[argparse._SubParsersAction], None]]] = [
     ("maneuver", register_maneuver),
     ("identify", register_identify),
+    ("servo", __import__("sim_bridge.servo_cli", fromlist=["register_servo"]).register_servo),
 ]
 
 

@@ -51,6 +51,7 @@ def bench_sim_real_time_factor() -> dict[str, object]:
 
 BENCHMARKS: list[tuple[str, Callable[[], dict[str, object]]]] = [
     ("sim_real_time_factor", bench_sim_real_time_factor),
+    ("can_latency_p50_ms", lambda: __import__("tools.bench_can", fromlist=["_"]).bench_can_latency()),
 ]
 
 
