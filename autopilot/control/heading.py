@@ -80,6 +80,10 @@ class AdrcHeadingController:
         self._psi_d_prev = None
         self._psi_d_rate = 0.0
 
+    def setpoint_jump(self) -> None:
+        """psi_d is about to jump (a waypoint switch): do not differentiate across it."""
+        self._psi_d_prev = None
+
     def update(self, psi_d_rad: float, heading_meas_rad: float, rudder_applied_rad: float,
                dt: float) -> HeadingOutput:
         """One control step (Eq. 13/14, 23, 24).
@@ -124,6 +128,9 @@ class PidHeadingController:
         self._integral = -rudder_rad / ki if ki > 0.0 else 0.0
         self._psi_prev = heading_rad
         self._r_f = yaw_rate_rad_s
+
+    def setpoint_jump(self) -> None:
+        """No derivative of the setpoint in this law: nothing to do."""
 
     def update(self, psi_d_rad: float, heading_meas_rad: float, rudder_applied_rad: float,
                dt: float, yaw_rate_meas_rad_s: float | None = None) -> HeadingOutput:

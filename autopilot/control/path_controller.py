@@ -171,6 +171,8 @@ class PathController:
         if self.path is None:
             raise RuntimeError("PathController.update called before set_path")
         reached = self._advance(nav)
+        if reached:
+            self.heading.setpoint_jump()
         gout: GuidanceOutput = self.guidance.update(self.path, self.active_index,
                                                     self._prediction_input(nav, rudder_applied_rad), dt)
         hout = self._heading_step(gout.psi_d_rad, nav, rudder_applied_rad, dt)
