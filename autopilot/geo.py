@@ -32,8 +32,17 @@ class LocalFrame:
         return float(n), float(e)
 
     def to_geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
-        """(north_m, east_m) -> geodetic (lat_deg, lon_deg), on the ellipsoid surface."""
-        lat, lon, _h = pymap3d.ned2geodetic(north_m, east_m, 0.0, self.lat0_deg, self.lon0_deg, 0.0)
+        """(north_m, east_m) -> geodetic (lat_deg, lon_deg) of the ellipsoid point with these n/e.
+
+        Exact inverse of to_local: the tangent-plane point is moved along the local
+        vertical (which keeps n/e) until it lies on the ellipsoid (h = 0).
+        """
+        down = 0.0
+        for _ in range(4):
+            lat, lon, h = pymap3d.ned2geodetic(north_m, east_m, down, self.lat0_deg, self.lon0_deg, 0.0)
+            if abs(h) < 1e-4:
+                break
+            down += float(h)
         return float(lat), float(lon)
 
 

@@ -1,0 +1,114 @@
+"""MAVLink nav input: pairing, geodetic conversion, stamps, stale/invalid detection."""
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
+
+from autopilot.clock import ManualClock, SimFollowerClock  # noqa: E402
+from autopilot.geo import LocalFrame  # noqa: E402
+from autopilot.links.mavlink_nav import MavlinkNavSource, NavConfig  # noqa: E402
+
+
+class FakeConn:
+    """Feeds parsed messages (with real headers) to the nav source."""
+
+    def __init__(self):
+        self.queue = []
+        self.tx = M.MAVLink(None, srcSystem=250, srcComponent=1)
+        self.rx = M.MAVLink(None)
+        self.rx.robust_parsing = True       # as mavutil connections do: garbage -> BAD_DATA
+
+    def put(self, msg, src=250):
+        self.tx.srcSystem = src
+        m = self.rx.parse_char(msg.pack(self.tx))
+        assert m is not None
+        self.queue.append(m)
+
+    def put_bytes(self, data):
+        m = self.rx.parse_char(data)
+        if m is not None:
+            self.queue.append(m)
+
+    def recv_msg(self):
+        return self.queue.pop(0) if self.queue else None
+
+    def close(self):
+        pass
+
+
+def gpi(t_ms, lat, lon, vn=0.0, ve=0.0, hdg=0):
+    return M.MAVLink_global_position_int_message(t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), 0, 0,
+                                                 int(vn * 100), int(ve * 100), 0, hdg)
+
+
+def att(t_ms, yaw, rate=0.0):
+    return M.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, rate)
+
+
+def make(clock=None, observe=None, **kw):
+    conn = FakeConn()
+    cfg = NavConfig(origin_lat_deg=59.9, origin_lon_deg=10.7, **kw)
+    return MavlinkNavSource(cfg, clock or ManualClock(5.0), observe, own_sysid=1, conn=conn), conn
+
+
+def test_pair_converts_and_stamps():
+    clock = ManualClock(5.0)
+    src, conn = make(clock)
+    north, east = 1500.0, -800.0
+    lat, lon = LocalFrame(59.9, 10.7).to_geodetic(north, east)
+    conn.put(gpi(1000, lat, lon, vn=3.0, ve=4.0))
+    src.service()
+    assert src.latest(5.0) is None                       # half a sample is no sample
+    conn.put(att(1000, 0.5, 0.01))
+    src.service()
+    nav = src.latest(5.0)
+    assert nav is not None and nav.stamp_s == 5.0
+    assert nav.north_m == pytest.approx(north, abs=0.02) and nav.east_m == pytest.approx(east, abs=0.02)
+    assert nav.sog_mps == pytest.approx(5.0) and nav.cog_rad == pytest.approx(math.atan2(4, 3))
+    assert nav.heading_rad == 0.5 and nav.yaw_rate_rad_s == pytest.approx(0.01)
+    assert src.stats.accepted == 1
+
+
+def test_geodetic_accuracy_over_20_km():
+    f = LocalFrame(59.9, 10.7)
+    for n, e in [(20_000.0, 0.0), (0.0, 20_000.0), (-14_000.0, 14_000.0)]:
+        lat, lon = f.to_geodetic(n, e)
+        n2, e2 = f.to_local(lat, lon)
+        assert n2 == pytest.approx(n, abs=1e-3) and e2 == pytest.approx(e, abs=1e-3)
+
+
+def test_stale_and_invalid_are_detected_and_counted():
+    clock = ManualClock(0.0)
+    src, conn = make(clock, stale_after_s=1.0)
+    conn.put(gpi(0, 59.9, 10.7))
+    conn.put(att(0, 0.0))
+    conn.put(gpi(100, 0.0, 0.0))                         # (0, 0): unset fix
+    conn.put(att(100, float("nan")))
+    conn.put_bytes(b"\xfd\x05\x00\x00garbage-bytes-here")
+    conn.put(gpi(100, 59.9, 10.7), src=1)                 # our own sysid: ignored
+    src.service()
+    assert src.stats.rejected == 2 and src.stats.ignored == 1 and src.stats.bad_data >= 1
+    assert src.latest(0.5) is not None
+    assert src.latest(1.5) is None and src.stats.stale_events == 1
+
+
+def test_unaligned_halves_do_not_pair_and_sim_clock_follows():
+    sim = SimFollowerClock()
+    src, conn = make(sim, sim.observe, max_skew_s=0.05)
+    conn.put(gpi(1000, 59.9, 10.7))
+    conn.put(att(1500, 0.0))
+    src.service()
+    assert src.stats.accepted == 0
+    conn.put(gpi(1500, 59.9, 10.7))
+    src.service()
+    nav = src.latest(sim.now())
+    assert nav is not None and sim.now() == pytest.approx(1.5) and nav.stamp_s == pytest.approx(1.5)
+    conn.put(gpi(1400, 59.9, 10.7))                       # time going back
+    conn.put(att(1400, 0.0))
+    src.service()
+    assert src.stats.out_of_order == 1 and src.stats.accepted == 1
