@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
-from vehicle_harness import HOME, Feeder, VehicleProcess, mission_items  # noqa: E402
+from vehicle_harness import HOME, Feeder, VehicleProcess, mission_items, write_plan  # noqa: E402
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -35,24 +35,6 @@ _pool = concurrent.futures.ThreadPoolExecutor(max_workers=2)
 def call(fn, *args, timeout_s: float = 15.0):
     """Run a blocking MAVSDK call with a deadline."""
     return _pool.submit(fn, *args).result(timeout=timeout_s)
-
-
-def write_plan(path: Path, items: list[dict]) -> Path:
-    """A QGroundControl .plan with plannedHomePosition = items[0] and SimpleItems for the rest."""
-    simple = []
-    for i, it in enumerate(items[1:], start=1):
-        p = [None if isinstance(v, float) and math.isnan(v) else v for v in it["p"]]
-        simple.append({"type": "SimpleItem", "command": it["command"], "frame": it["frame"],
-                       "params": p + [it["lat"], it["lon"], it["z"]], "autoContinue": True,
-                       "doJumpId": i, "AMSLAltAboveTerrain": None, "Altitude": it["z"], "AltitudeMode": 1})
-    plan = {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
-            "geoFence": {"version": 2, "polygons": [], "circles": []},
-            "rallyPoints": {"version": 2, "points": []},
-            "mission": {"version": 2, "firmwareType": 3, "vehicleType": 11, "cruiseSpeed": 5,
-                        "hoverSpeed": 5, "globalPlanAltitudeMode": 1,
-                        "plannedHomePosition": [items[0]["lat"], items[0]["lon"], 0], "items": simple}}
-    path.write_text(json.dumps(plan, indent=1))
-    return path
 
 
 def same(a, b) -> bool:

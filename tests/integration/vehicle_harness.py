@@ -10,6 +10,7 @@ own simulated time, which runs faster than real time (the autopilot runs `nav.cl
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -297,3 +298,21 @@ def download(client: Client, timeout_s: float = 10.0) -> list:
             raise AssertionError(f"no MISSION_ITEM_INT {seq}")
     c.mav.mission_ack_send(1, 1, 0, 0)
     return out
+
+
+def write_plan(path: Path, items: list[dict]) -> Path:
+    """A QGroundControl .plan with plannedHomePosition = items[0] and SimpleItems for the rest."""
+    simple = []
+    for i, it in enumerate(items[1:], start=1):
+        p = [None if isinstance(v, float) and math.isnan(v) else v for v in it["p"]]
+        simple.append({"type": "SimpleItem", "command": it["command"], "frame": it["frame"],
+                       "params": p + [it["lat"], it["lon"], it["z"]], "autoContinue": True,
+                       "doJumpId": i, "AMSLAltAboveTerrain": None, "Altitude": it["z"], "AltitudeMode": 1})
+    plan = {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+            "geoFence": {"version": 2, "polygons": [], "circles": []},
+            "rallyPoints": {"version": 2, "points": []},
+            "mission": {"version": 2, "firmwareType": 3, "vehicleType": 11, "cruiseSpeed": 5,
+                        "hoverSpeed": 5, "globalPlanAltitudeMode": 1,
+                        "plannedHomePosition": [items[0]["lat"], items[0]["lon"], 0], "items": simple}}
+    path.write_text(json.dumps(plan, indent=1))
+    return path
