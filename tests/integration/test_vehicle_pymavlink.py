@@ -85,6 +85,19 @@ def test_identity_commands_mission_params_and_auto(vehicle):
     pv = client.recv("PARAM_VALUE", 3.0, lambda m: m.param_id == "WP_RADIUS")
     assert pv is not None and pv.param_value == pytest.approx(123.0)
 
+    # telemetry rate by SET_MESSAGE_INTERVAL: GLOBAL_POSITION_INT at 10 Hz (default 4)
+    assert client.command(511, 33, 100_000).result == 0
+    client.drain()
+    t0 = time.monotonic()
+    n = 0
+    while time.monotonic() - t0 < 2.0:
+        if client.recv("GLOBAL_POSITION_INT", 0.2) is not None:
+            n += 1
+    assert 15 <= n <= 25, n
+    assert client.command(511, 99999, 100_000).result == 3     # a message we do not produce
+    home = client.recv("HOME_POSITION", 5.0)
+    assert home is not None and home.latitude == int(round(items[0]["lat"] * 1e7))
+
     # mode AUTO, arm: the boat goes round the mission, every item reported reached once
     feeder.waypoints = {i: (it["lat"], it["lon"]) for i, it in enumerate(items)}
     time.sleep(0.5)
@@ -100,3 +113,15 @@ def test_identity_commands_mission_params_and_auto(vehicle):
     assert mc is not None and mc.seq == 6 and mc.total == 6
     hb = client.recv("HEARTBEAT", 3.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 4)
     assert hb is not None, "did not switch to HOLD at the end of the mission"
+    # controller internals for plotting, and the rudder output
+    names = set()
+    end = time.monotonic() + 3
+    while time.monotonic() < end and len(names) < 3:
+        m = client.recv("NAMED_VALUE_FLOAT", 0.5)
+        if m is not None:
+            names.add(m.name)
+    assert names == {"psi_d_deg", "r_hat_dps", "f_hat_dps2"}
+    servo = client.recv("SERVO_OUTPUT_RAW", 3.0)
+    assert servo is not None and 1000 <= servo.servo1_raw <= 2000
+    texts = [m.text for m in client.seen if m.get_type() == "STATUSTEXT"]
+    assert any("Reached waypoint #6" in t for t in texts) and any("Mission complete" in t for t in texts)
