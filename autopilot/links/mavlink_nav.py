@@ -150,9 +150,13 @@ class MavlinkNavSource:
         self._observe = observe_sim_time
         self._own_sysid = own_sysid
         if conn is None:
+            url, kw = cfg.url, {}
+            if "," in url and not url.startswith(("udp", "tcp")):     # /dev/ttyX,115200
+                url, baud = url.split(",", 1)
+                kw["baud"] = int(baud)
             try:
-                conn = mavutil.mavlink_connection(cfg.url, source_system=own_sysid, source_component=220,
-                                                  dialect="ardupilotmega")
+                conn = mavutil.mavlink_connection(url, source_system=own_sysid, source_component=220,
+                                                  dialect="ardupilotmega", **kw)
             except (OSError, ValueError) as err:
                 raise ConfigError(f"nav.url {cfg.url!r}: {err}") from err
         self._conn = conn
