@@ -42,28 +42,30 @@ PAPER: dict[str, Any] = {
 }
 
 DEFAULT: dict[str, Any] = {
+    # Tuned on the calibrated Yupeng model with the scan of docs/results.md ("Tuning").
     "guidance": {
         "law": "backstepping",
         "amplitude_deg": 45.0,
-        "gain_per_m": 0.003,
+        "gain_per_m": 0.001,            # guidance slower than the heading loop (see docs)
         "weight_present": 1.0,
         "weight_future": 0.1,
         "prediction_steps": 40,
-        "prediction_step_s": 2.5,
+        "prediction_step_s": 1.75,      # 70 s horizon, about 2.6 L at 7 m/s
         "prediction_mode": "leg_aware",
         "switching": "either",
-        "acceptance_radius_m": 750.0,
-        "sideslip_filter_s": 90.0,
+        "acceptance_radius_m": 650.0,   # about 3.4 L wheel-over distance
+        "sideslip_filter_s": 30.0,
     },
     "heading": {
         "law": "adrc",
         "observer": "leso",
         "observer_bandwidth_rad_s": 0.2,
         "allow_unstable_observer": False,
-        "nomoto_gain_per_s": 0.38,
-        "nomoto_time_constant_s": 297.75,
-        "kp_per_s2": 0.0025,
-        "kd_per_s": 0.1,
+        # identified from the simulated 10/10 zigzag (`sim-bridge identify`, docs/vessels.md)
+        "nomoto_gain_per_s": 0.048,
+        "nomoto_time_constant_s": 92.3,
+        "kp_per_s2": 0.005,             # heading loop natural frequency sqrt(Kp) = 0.07 rad/s
+        "kd_per_s": 0.1414,             # damping 1 (2 sqrt(Kp))
         "use_psi_d_rate": True,
         "psi_d_rate_filter_s": 10.0,
         "command_filter_s": 2.0,
