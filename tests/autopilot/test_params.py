@@ -46,8 +46,9 @@ def test_running_system_may_refuse():
     def refuse(_cfg):
         raise ConfigError("no")
     store = ParamStore(AutopilotConfig(), on_change=refuse)
-    _, ok = store.set("WP_RADIUS", 100.0)
-    assert not ok and store.config.controller.guidance.acceptance_radius_m == 750.0
+    before = store.config.controller.guidance.acceptance_radius_m
+    _, ok = store.set("WP_RADIUS", before + 100.0)
+    assert not ok and store.config.controller.guidance.acceptance_radius_m == before
 
 
 def test_int_and_bool_params():

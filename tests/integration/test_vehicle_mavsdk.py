@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: help
 from vehicle_harness import HOME, Feeder, VehicleProcess, mission_items, write_plan  # noqa: E402
 
 mavsdk = pytest.importorskip("mavsdk")
+from autopilot.control.path_controller import controller_config  # noqa: E402
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.mission_raw import MissionRaw  # noqa: E402
@@ -73,7 +74,8 @@ def test_mavsdk_plan_upload_download_start_params(tmp_path):
         assert not mismatch, mismatch
 
         # parameters: float and int (ArduPilot dialect: C-cast integers)
-        assert call(param.get_param_float, "WP_RADIUS") == pytest.approx(750.0)
+        default_radius = controller_config({}).guidance.acceptance_radius_m
+        assert call(param.get_param_float, "WP_RADIUS") == pytest.approx(default_radius)
         call(param.set_param_float, "WP_RADIUS", 600.0)
         assert call(param.get_param_float, "WP_RADIUS") == pytest.approx(600.0)
         n = call(param.get_param_int, "GUID_PRED_N")
