@@ -38,7 +38,8 @@ def plot_run(result: RunResult, metrics: dict[str, Any], path: Path) -> None:
     a.plot(we, wn, "k--o", lw=1, label="path")
     a.plot(tr["east_m"], tr["north_m"], "b", lw=1.2, label="ship")
     a.set_xlabel("east [m]"), a.set_ylabel("north [m]"), a.set_aspect("equal", "datalim")
-    a.legend(), a.set_title(f"{metrics['scenario']} ({metrics['preset']}, n={metrics['prediction_steps']})")
+    a.legend(), a.set_title(f"{metrics['scenario']} ({metrics['preset']}: {metrics['guidance_law']}"
+                           f" n={metrics['prediction_steps']}, {metrics['heading_law']} {metrics['observer']})")
     a = ax[0, 1]
     a.plot(t, tr["y_e_m"], "b", lw=1)
     a.set_xlabel("t [s]"), a.set_ylabel("cross-track y_e [m]")

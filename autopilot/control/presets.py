@@ -55,6 +55,10 @@ DEFAULT: dict[str, Any] = {
         "switching": "either",
         "acceptance_radius_m": 650.0,   # about 3.4 L wheel-over distance
         "sideslip_filter_s": 30.0,
+        # ILOS baseline (guidance.law: ilos), tuned by the scan in docs/results.md
+        "ilos_lookahead_m": 600.0,
+        "ilos_integral_gain": 2.5,
+        "ilos_integration_band_m": 150.0,
     },
     "heading": {
         "law": "adrc",
@@ -69,6 +73,11 @@ DEFAULT: dict[str, Any] = {
         "use_psi_d_rate": True,
         "psi_d_rate_filter_s": 10.0,
         "command_filter_s": 2.0,
+        # PID baseline (heading.law: pid): pole placement on the identified Nomoto model,
+        # natural frequency 0.07 rad/s, damping 1, integral time 60 s (docs/results.md)
+        "pid_kp": 9.42,
+        "pid_kd_s": 248.4,
+        "pid_ki_per_s": 0.157,
     },
 }
 

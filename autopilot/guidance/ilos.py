@@ -3,7 +3,9 @@
 chi_d = theta - atan((y_e + sigma y_int) / Delta),
 y_int' = Delta y_e / ((y_e + sigma y_int)^2 + Delta^2)
 (Fossen, Handbook of Marine Craft Hydrodynamics and Motion Control, 2nd ed., ILOS).
-The integral term absorbs the crab angle, so no sideslip measurement enters.
+The integral term absorbs the crab angle, so no sideslip measurement enters. The integral
+is reset on each new leg and only runs while |y_e| < ilos_integration_band_m (conditional
+integration), so the turn transient does not wind it up.
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ class IlosGuidance:
         _, y_e = leg.errors(state.north_m, state.east_m)
         delta_m, sigma = p.ilos_lookahead_m, p.ilos_integral_gain
         y_eff = y_e + sigma * self._y_int_m
-        self._y_int_m += dt * delta_m * y_e / (y_eff * y_eff + delta_m * delta_m)
+        if abs(y_e) < p.ilos_integration_band_m:   # conditional integration: no windup in turns
+            self._y_int_m += dt * delta_m * y_e / (y_eff * y_eff + delta_m * delta_m)
         psi_d = wrap_pi(leg.theta_rad - math.atan2(y_eff, delta_m))
         return GuidanceOutput(psi_d, y_e, leg.theta_rad, 0.0, y_eff)

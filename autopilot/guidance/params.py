@@ -29,7 +29,8 @@ class GuidanceParams:
     use_sideslip: bool = True            # include -beta in Eq. 12
     # ILOS baseline (Fossen): chi_d = theta - atan((y_e + sigma y_int) / Delta)
     ilos_lookahead_m: float = 1000.0
-    ilos_integral_gain: float = 0.3      # sigma, dimensionless
+    ilos_integral_gain: float = 0.3      # sigma (kappa in Fossen 2021) [m/s]: integral time Delta/sigma
+    ilos_integration_band_m: float = 100.0  # integrate only while |y_e| is below this (anti-windup)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.amplitude_deg < 90.0:
@@ -48,6 +49,8 @@ class GuidanceParams:
             raise ConfigError(f"acceptance_radius_m={self.acceptance_radius_m}: expected >= 0")
         if self.sideslip_filter_s < 0.0:
             raise ConfigError(f"sideslip_filter_s={self.sideslip_filter_s}: expected >= 0")
+        if self.ilos_integration_band_m <= 0.0:
+            raise ConfigError("ilos_integration_band_m must be > 0")
         if self.ilos_lookahead_m <= 0.0 or self.ilos_integral_gain < 0.0:
             raise ConfigError("ilos_lookahead_m must be > 0 and ilos_integral_gain >= 0")
 
