@@ -49,9 +49,22 @@ def bench_sim_real_time_factor() -> dict[str, object]:
             "sim_step_us": round(best / steps * 1e6, 2)}
 
 
+def bench_controller_step() -> dict[str, object]:
+    from hil.bench import controller_step_us
+
+    return controller_step_us()
+
+
+def bench_can() -> dict[str, object]:
+    from tools.bench_can import bench_can_latency
+
+    return bench_can_latency()
+
+
 BENCHMARKS: list[tuple[str, Callable[[], dict[str, object]]]] = [
     ("sim_real_time_factor", bench_sim_real_time_factor),
-    ("can_latency_p50_ms", lambda: __import__("tools.bench_can", fromlist=["_"]).bench_can_latency()),
+    ("controller_step_us", bench_controller_step),
+    ("can_latency_p50_ms", bench_can),
 ]
 
 

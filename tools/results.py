@@ -29,6 +29,13 @@ PAPER_OBSERVER = [("controller.heading.observer_bandwidth_rad_s", None),
                   ("controller.heading.k3_per_s3", 0.64),
                   ("controller.heading.allow_unstable_observer", True)]
 PAPER = [("controller.preset", "paper")]
+NO_NOISE = [("sensors", {})]
+# Inside its linear zone |e| < dz the PESO is a LESO with every gain multiplied by
+# c = dz^(-2/3); with the paper's gains, h = 0.1 s and the automatic zone dz = 2 (h k1)^1.5:
+_C = (2.0 * (0.1 * 1.2) ** 1.5) ** (-2.0 / 3.0)
+LESO_AT_PESO_GAINS = [("controller.heading.observer_bandwidth_rad_s", None),
+                      ("controller.heading.k1_per_s", 1.2 * _C), ("controller.heading.k2_per_s2", 0.48 * _C),
+                      ("controller.heading.k3_per_s3", 0.64 * _C), ("controller.heading.observer", "leso")]
 
 EXPERIMENTS: dict[str, list[tuple[str, list[tuple[str, Any]]]]] = {
     "paper_prediction": [
@@ -51,12 +58,25 @@ EXPERIMENTS: dict[str, list[tuple[str, list[tuple[str, Any]]]]] = {
         ("paper LESO", PAPER + [("controller.heading.observer", "leso")]),
         ("paper PESO", PAPER),
         ("ILOS+PID", BASELINE),
+        ("no noise: default LESO", NO_NOISE),
+        ("no noise: default PESO", NO_NOISE + [("controller.heading.observer", "peso")]),
+        ("no noise: default PD, paper ESO, LESO", NO_NOISE + PAPER_OBSERVER
+         + [("controller.heading.observer", "leso")]),
+        ("no noise: default PD, paper ESO, PESO", NO_NOISE + PAPER_OBSERVER
+         + [("controller.heading.observer", "peso")]),
+        ("default PD, LESO at PESO in-zone gains", LESO_AT_PESO_GAINS),
+        ("no noise: default PD, LESO at PESO in-zone gains", NO_NOISE + LESO_AT_PESO_GAINS),
     ],
 }
 COLUMNS = ("max_overshoot_m", "xte_rms_m", "xte_max_m", "rudder_saturated_fraction",
            "rudder_rms_deg", "teef", "teer", "waypoints_reached")
 PAIRS = [("default PESO", "default LESO"), ("default PESO w0=0.4", "default LESO w0=0.4"),
-         ("default PD, paper ESO, PESO", "default PD, paper ESO, LESO"), ("paper PESO", "paper LESO")]
+         ("default PD, paper ESO, PESO", "default PD, paper ESO, LESO"), ("paper PESO", "paper LESO"),
+         ("no noise: default PESO", "no noise: default LESO"),
+         ("no noise: default PD, paper ESO, PESO", "no noise: default PD, paper ESO, LESO"),
+         ("default PD, paper ESO, PESO", "default PD, LESO at PESO in-zone gains"),
+         ("no noise: default PD, paper ESO, PESO", "no noise: default PD, LESO at PESO in-zone gains")]
+DIVERGED_TEEF = 1.0     # rad/s^2: an observer error this large means the observer diverged
 
 
 def _run(job: tuple[str, str, list]) -> tuple[str, str, Any, dict]:
@@ -84,7 +104,8 @@ def main() -> int:
     with ProcessPoolExecutor(args.jobs) as ex:
         for scen, name, result, metrics in ex.map(_run, jobs):
             results[scen][name] = (result, metrics)
-            write_run(result, metrics, out / scen / name.replace(" ", "_").replace(",", "").replace("=", ""))
+            slug = "".join(c if c.isalnum() or c in "-." else "_" for c in name)
+            write_run(result, metrics, out / scen / slug)
     lines = []
     for scen, variants in EXPERIMENTS.items():
         lines.append(f"### {scen}\n")
@@ -100,6 +121,10 @@ def main() -> int:
     lines.append("| --- | --- | --- |")
     for a, b in PAIRS:
         ma, mb = results["paper_observer"][a][1], results["paper_observer"][b][1]
+        if max(ma["teef"], mb["teef"]) > DIVERGED_TEEF:
+            which = a if ma["teef"] > DIVERGED_TEEF else b
+            lines.append(f"| {a} / {b} | - ({which} diverged) | - |")
+            continue
         lines.append(f"| {a} / {b} | {ma['teef'] / mb['teef']:.3f} | {ma['teer'] / mb['teer']:.3f} |")
     text = "\n".join(lines) + "\n"
     out.mkdir(parents=True, exist_ok=True)
