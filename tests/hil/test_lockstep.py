@@ -76,3 +76,15 @@ def test_unknown_scenario_key_is_an_error_naming_file_and_key(tmp_path):
     with pytest.raises(ConfigError, match=r"bad.yaml.*wind_speed"):
         load_scenario(bad)
     assert hil_main(["run", str(bad), "--lockstep", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_compare_prints_one_table_and_writes_a_combined_plot(tmp_path, capsys):
+    rc = hil_main(["compare", str(PRED), "--set", "duration_s=400", "--out", str(tmp_path),
+                   "--variant", "n40", "--variant", "n0:controller.guidance.prediction_steps=0"])
+    assert rc == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.strip()]
+    assert lines[0].split()[:2] == ["variant", "max_overshoot_m"]
+    assert [ln.split()[0] for ln in lines[1:3]] == ["n40", "n0"]
+    data = json.loads((tmp_path / "compare.json").read_text())
+    assert data["n40"]["prediction_steps"] == 40 and data["n0"]["prediction_steps"] == 0
+    assert (tmp_path / "compare.png").stat().st_size > 10_000
