@@ -671,7 +671,8 @@ class MavlinkVehicle:
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_arm(self, link: Link, msg: Any, p: list[float], _i: Any) -> int:
-        if _as_int(p[0]) == 1:
+        action = _as_int(p[0], -1)          # NaN (unused) must not read as 0 = disarm
+        if action == 1:
             force = _finite(p[1]) in FORCE_ARM_MAGIC
             ok, why = self.manager.arm(self._now_nav(), force=force)
             if not ok:
@@ -679,7 +680,7 @@ class MavlinkVehicle:
                 return M.MAV_RESULT_DENIED
             self.statustext(SEV_INFO, "Armed")
             return M.MAV_RESULT_ACCEPTED
-        if _as_int(p[0]) == 0:
+        if action == 0:
             self.manager.disarm()
             self.statustext(SEV_INFO, "Disarmed")
             return M.MAV_RESULT_ACCEPTED

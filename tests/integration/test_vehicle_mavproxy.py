@@ -24,7 +24,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
-from vehicle_harness import HOME, Client, Feeder, VehicleProcess, download, free_udp_port, offset  # noqa: E402
+from vehicle_harness import (HOME, Client, Feeder, VehicleProcess, download, free_udp_port,  # noqa: E402
+                             offset)
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -205,7 +206,8 @@ def test_wp_load_gives_vehicle_exactly_the_file(station, tmp_path):
         seq, _cur, frame, cmd, p1, p2, p3, p4, lat, lon, alt, auto = r
         sent_x = int(lat * 1e7) if cmd == MAV_CMD_NAV_WAYPOINT else int(lat)
         sent_y = int(lon * 1e7) if cmd == MAV_CMD_NAV_WAYPOINT else int(lon)
-        assert (m.seq, m.frame, m.command, m.x, m.y, m.autocontinue) == (seq, frame, cmd, sent_x, sent_y, auto), m
+        assert (m.seq, m.frame, m.command, m.x, m.y, m.autocontinue) == \
+            (seq, frame, cmd, sent_x, sent_y, auto), m
         assert abs(m.x - round(lat * 1e7)) <= 1 and abs(m.y - round(lon * 1e7)) <= 1
         assert all(same(a, b) for a, b in zip((m.param1, m.param2, m.param3, m.param4, m.z),
                                                (p1, p2, p3, p4, alt))), m
