@@ -9,6 +9,8 @@ $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PY) -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet --upgrade pip
 	$(VENV)/bin/pip install --quiet -e '.[test]'
+	# headless MAVProxy for tests/integration/test_vehicle_mavproxy.py (see pyproject.toml)
+	$(VENV)/bin/pip install --quiet --no-deps 'MAVProxy>=1.8.75,<1.9'
 	touch $(STAMP)
 
 run: $(STAMP)
