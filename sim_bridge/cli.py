@@ -132,6 +132,7 @@ SUBCOMMANDS: list[tuple[str, Callable[[argparse._SubParsersAction], None]]] = [
     ("maneuver", register_maneuver),
     ("identify", register_identify),
     ("servo", __import__("sim_bridge.servo_cli", fromlist=["register_servo"]).register_servo),
+    ("sitl", __import__("sim_bridge.sitl", fromlist=["register_sitl"]).register_sitl),
 ]
 
 

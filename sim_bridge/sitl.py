@@ -1,0 +1,543 @@
+"""`sim-bridge sitl`: the simulator process of a cross-process SITL run (docs/sitl.md).
+
+    sim-bridge sitl --scenario FILE.yaml [--speed 12] [--nav-url udpout:127.0.0.1:14660]
+        [--can-channel ff01::6472:6f6e:6563:616e --can-port 43200] [--truth truth.csv]
+        [--hold] [--duration-s S] [--set dotted.key=value ...]
+
+One process, one loop:
+
+    scenario --> VesselSimulator (MMG + environment)  <-- rudder = servo node's angle
+                   |                                       ^
+                   v  sensors (seeded noise)               |  DroneCAN ArrayCommand
+    GLOBAL_POSITION_INT + ATTITUDE (UDP, sysid 250)   CanServoNode (embedded)
+                   |                                       ^
+                   +-----------> autopilot process --------+
+
+Time: the simulator's time advances only by its fixed plant step; it is the time
+carried in every frame (time_boot_ms), which the autopilot's control clock follows
+(`nav.clock: sim`). The loop paces steps on a wall-clock schedule at `--speed` times
+real time; the wall clock is read only in `run_loop`, which also passes wall time to
+the servo node for its link timing (Status rate, command timeout: the CAN peers judge
+those in real time, as the autopilot's adapter does). The servo's motion is stepped by
+the plant step, so the ship's rudder is exactly the node's angle: what went over the
+bus, rate- and angle-limited by the vessel's steering gear.
+
+A scenario file is shared with `hil`; this module reads the sections the simulator
+owns (vessel, seed, steps, initial state, sensors, environment, origin, duration) and
+skips the sections of the other parts (waypoints, controller, scoring, after_finish_s,
+name), so a typo in the simulator's sections is still an error.
+
+Signals: SIGUSR1 releases `--hold` (time stays at 0, the t = 0 sample is sent at 5 Hz,
+so the autopilot has a fix while a ground station sets up the mission); SIGINT/SIGTERM
+end the run. At the end one JSON line of counters goes to stdout.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import logging
+import math
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from autopilot.clock import Clock, MonotonicClock
+from autopilot.configio import ConfigError, from_mapping, load_yaml, parse_set_value, replace_dotted
+from autopilot.dronecan_wire import CanBusError, open_can_bus
+from autopilot.geo import LocalFrame
+from autopilot.types import NavState
+from autopilot.units import wrap_pi
+from sim_bridge.can_servo_node import CanServoNode, CanServoNodeConfig
+from sim_bridge.mavlink_out import NAV_COMPID, NAV_SYSID, mavlink2, nav_messages
+from sim_bridge.mmg import ShipState
+from sim_bridge.servo import RudderServo
+from sim_bridge.simulator import VesselSimulator
+from sim_bridge.vessel import load_vessel
+
+log = logging.getLogger(__name__)
+
+# Scenario keys owned by other parts (hil: mission, scoring; autopilot: controller).
+FOREIGN_KEYS = ("name", "waypoints", "after_finish_s", "scoring", "controller")
+TRUTH_COLUMNS = ("t_s", "north_m", "east_m", "psi_rad", "u_mps", "v_mps", "r_rad_s",
+                 "rudder_rad", "rudder_cmd_rad", "sog_mps", "cog_rad", "yaw_accel_rad_s2",
+                 "can_commands", "servo_timed_out")
+HOLD_FRAME_PERIOD_S = 0.2     # wall: the t = 0 sample while held
+MAX_LAG_S = 1.0               # wall: further behind the schedule than this, restart it
+PROGRESS_EVERY_S = 300.0      # simulated: one INFO line
+
+
+# -- the simulator's sections of a scenario (hil/scenario.py reads the same file) ----------
+
+@dataclass(frozen=True)
+class InitialState:
+    """Ship state at t = 0 (same keys and defaults as hil.scenario.InitialState)."""
+
+    north_m: float = 0.0
+    east_m: float = 0.0
+    heading_deg: float = 0.0
+    u_mps: float = 7.2
+    v_mps: float = 0.0
+    r_deg_s: float = 0.0
+    rudder_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations of the simulated sensors' noise (as hil.scenario.SensorNoise)."""
+
+    heading_deg: float = 0.0
+    yaw_rate_deg_s: float = 0.0
+    position_m: float = 0.0
+    sog_mps: float = 0.0
+    cog_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Geodetic position of the local frame's origin (north 0, east 0), WGS-84 [deg].
+
+    Default: in the Yellow Sea south-east of Dalian, where the paper's ship (Yupeng, the
+    Dalian Maritime University training ship) sails; the paper mission stays at sea.
+    """
+
+    lat_deg: float = 38.60
+    lon_deg: float = 121.90
+
+    def __post_init__(self) -> None:
+        LocalFrame(self.lat_deg, self.lon_deg)      # range check
+
+
+@dataclass(frozen=True)
+class SimScenario:
+    """What the simulator reads from a scenario file (see module doc)."""
+
+    vessel: str                                  # path, relative to the scenario file
+    seed: int = 1
+    duration_s: float = 5000.0                   # simulated; the loop ends here
+    plant_step_s: float = 0.1
+    controller_period_s: float = 0.1             # the sensors' sample period
+    propeller_rps: float | None = None
+    initial: InitialState = field(default_factory=InitialState)
+    sensors: SensorNoise = field(default_factory=SensorNoise)
+    environment: dict[str, Any] = field(default_factory=dict)
+    origin: GeoOrigin = field(default_factory=GeoOrigin)
+    base_dir: str = "."
+
+    def __post_init__(self) -> None:
+        if self.plant_step_s <= 0.0 or self.controller_period_s < self.plant_step_s:
+            raise ConfigError("plant_step_s must be > 0 and controller_period_s >= plant_step_s")
+        ratio = self.controller_period_s / self.plant_step_s
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ConfigError("controller_period_s must be a whole multiple of plant_step_s")
+        if self.duration_s <= 0.0:
+            raise ConfigError(f"duration_s={self.duration_s}: expected > 0")
+
+    @property
+    def vessel_path(self) -> Path:
+        return (Path(self.base_dir) / self.vessel).resolve()
+
+    @property
+    def substeps(self) -> int:
+        """Plant steps per sensor sample."""
+        return int(round(self.controller_period_s / self.plant_step_s))
+
+
+def load_sim_scenario(path: str | Path, sets: list[tuple[str, Any]] | None = None) -> SimScenario:
+    """Read the simulator's sections of a scenario file, with --set overrides.
+
+    Raises:
+        ConfigError: unknown key in the simulator's sections, wrong type, bad value.
+    """
+    p = Path(path)
+    data = load_yaml(p)
+    for key, value in sets or []:
+        data = replace_dotted(data, key, value)
+    for key in FOREIGN_KEYS:
+        data.pop(key, None)
+    data.setdefault("base_dir", str(p.parent))
+    return from_mapping(SimScenario, data, f"{p}:")
+
+
+# -- sensors and the simulated ship ---------------------------------------------------------
+
+def sense(sim: VesselSimulator, stamp_s: float, noise: SensorNoise,
+          rng: np.random.Generator) -> NavState:
+    """Simulated sensors: position, heading, yaw rate, SOG/COG with seeded noise.
+
+    The same model, and the same order of random draws, as hil.lockstep.nav_from_sim,
+    so a SITL run and a lockstep run of one scenario see the same noise sequence.
+
+    Args:
+        sim: the simulator. stamp_s: sample time [s]. noise: standard deviations.
+        rng: the scenario's generator (shared with the environment's gusts).
+    Returns:
+        The measured state (local frame; u/v not measured).
+    """
+    s = sim.state
+    n_m, e_m = s.north_m, s.east_m
+    psi = s.psi_rad
+    r = s.r_rad_s
+    sog, cog = sim.sog_mps, sim.cog_rad
+    if noise.position_m > 0.0:
+        n_m += rng.normal(0.0, noise.position_m)
+        e_m += rng.normal(0.0, noise.position_m)
+    if noise.heading_deg > 0.0:
+        psi += math.radians(rng.normal(0.0, noise.heading_deg))
+    if noise.yaw_rate_deg_s > 0.0:
+        r += math.radians(rng.normal(0.0, noise.yaw_rate_deg_s))
+    if noise.sog_mps > 0.0:
+        sog = abs(sog + rng.normal(0.0, noise.sog_mps))
+    if noise.cog_deg > 0.0:
+        cog += math.radians(rng.normal(0.0, noise.cog_deg))
+    return NavState(stamp_s, n_m, e_m, wrap_pi(psi), sog, wrap_pi(cog), yaw_rate_rad_s=r)
+
+
+def build_simulator(sc: SimScenario, rng: np.random.Generator) -> VesselSimulator:
+    """VesselSimulator of the scenario: vessel, environment (drawn from rng), initial state."""
+    vessel = load_vessel(sc.vessel_path)
+    env = None
+    if sc.environment:
+        from sim_bridge.environment import Environment, EnvironmentConfig
+        env = Environment(from_mapping(EnvironmentConfig, sc.environment, "environment"), rng)
+    ini = sc.initial
+    state0 = ShipState(ini.u_mps, ini.v_mps, math.radians(ini.r_deg_s), ini.north_m, ini.east_m,
+                       math.radians(ini.heading_deg))
+    return VesselSimulator(vessel, env, state0, sc.plant_step_s,
+                           rudder_rad=math.radians(ini.rudder_deg), propeller_rps=sc.propeller_rps)
+
+
+class SitlShip:
+    """The simulated ship with its embedded DroneCAN servo node; no clock of its own.
+
+    Args:
+        sc: the scenario. node: the servo node on the run's bus (closed by close()).
+    """
+
+    def __init__(self, sc: SimScenario, node: CanServoNode) -> None:
+        self.sc = sc
+        self.rng = np.random.default_rng(sc.seed)
+        self.sim = build_simulator(sc, self.rng)     # the environment draws from rng first
+        self.node = node
+        # the node's servo is the steering gear: start it where the scenario puts the rudder
+        node.servo = RudderServo(node.limits, self.sim.rudder_angle_rad)
+        self.frame = LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg)
+        self.steps = 0
+        self.node_errors = 0
+
+    @property
+    def t_s(self) -> float:
+        return self.sim.t_s
+
+    @property
+    def at_sample(self) -> bool:
+        """True when the present step starts a sensor period."""
+        return self.steps % self.sc.substeps == 0
+
+    def sample(self) -> NavState:
+        """One sensor sample at the present time (draws noise)."""
+        return sense(self.sim, self.sim.t_s, self.sc.sensors, self.rng)
+
+    def service_links(self, link_now_s: float) -> None:
+        """Let the servo node drain and answer the bus without moving (held)."""
+        self._service_node(link_now_s, 0.0)
+
+    def step(self, link_now_s: float) -> None:
+        """One plant step: the node takes what arrived over CAN and moves the servo by the
+        plant step, then the hull follows with the node's angle.
+
+        Args:
+            link_now_s: wall time [s] for the node's link timing only.
+        """
+        self._service_node(link_now_s, self.sim.dt_s)
+        self.sim.step(self.node.angle_rad)
+        self.steps += 1
+
+    def _service_node(self, link_now_s: float, dt: float) -> None:
+        try:
+            self.node.service(link_now_s, dt)
+        except Exception:   # noqa: BLE001  (no CAN input may stop the ship; counted, logged)
+            self.node_errors += 1
+            if self.node_errors <= 5 or self.node_errors % 1000 == 0:
+                log.exception("servo node service failed (%d so far)", self.node_errors)
+
+    def truth_row(self) -> tuple:
+        """The truth at the present time (TRUTH_COLUMNS, SI units)."""
+        sim, s = self.sim, self.sim.state
+        return (sim.t_s, s.north_m, s.east_m, s.psi_rad, s.u_mps, s.v_mps, s.r_rad_s,
+                sim.rudder_angle_rad, self.node.servo.command_rad, sim.sog_mps, sim.cog_rad,
+                sim.yaw_accel_rad_s2, self.node.stats.commands, int(self.node.timed_out))
+
+
+# -- transports -----------------------------------------------------------------------------
+
+class _UdpWriter:
+    """File-like sink for pymavlink's encoder: one datagram per packet, errors counted."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.addr = (host, port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sent = 0
+        self.errors = 0
+
+    def write(self, buf: bytes) -> None:
+        try:
+            self.sock.sendto(buf, self.addr)
+            self.sent += 1
+        except OSError as err:      # e.g. ECONNREFUSED while the autopilot is not up yet
+            self.errors += 1
+            if self.errors <= 3:
+                log.warning("nav output to %s:%d: %s", *self.addr, err)
+
+
+class NavOutput:
+    """GLOBAL_POSITION_INT + ATTITUDE to the autopilot's nav input.
+
+    Args:
+        url: "udpout:HOST:PORT" (the autopilot listens with udpin on that port).
+    Raises:
+        ConfigError: another kind of URL.
+    """
+
+    def __init__(self, url: str) -> None:
+        kind, _, rest = url.partition(":")
+        host, _, port = rest.rpartition(":")
+        if kind != "udpout" or not host or not port.isdigit():
+            raise ConfigError(f"--nav-url {url!r}: expected udpout:HOST:PORT")
+        self._out = _UdpWriter(host, int(port))
+        self._mav = mavlink2.MAVLink(self._out, srcSystem=NAV_SYSID, srcComponent=NAV_COMPID)
+        self.samples = 0
+
+    def send(self, nav: NavState, frame: LocalFrame) -> None:
+        for msg in nav_messages(nav, frame):
+            self._mav.send(msg)
+        self.samples += 1
+
+    @property
+    def send_errors(self) -> int:
+        return self._out.errors
+
+    def close(self) -> None:
+        self._out.sock.close()
+
+
+class TruthWriter:
+    """The simulator's truth as CSV (TRUTH_COLUMNS), one row per sensor sample."""
+
+    def __init__(self, path: Path | None) -> None:
+        self._fh: TextIO | None = None
+        self.rows = 0
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = path.open("w", newline="")
+            self._w = csv.writer(self._fh)
+            self._w.writerow(TRUTH_COLUMNS)
+
+    def write(self, row: tuple) -> None:
+        if self._fh is None:
+            return
+        self._w.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in row])
+        self.rows += 1
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+# -- the loop -------------------------------------------------------------------------------
+
+@dataclass
+class LoopStats:
+    """Counters of the pacing loop (the JSON line at the end)."""
+
+    steps: int = 0
+    samples: int = 0
+    late_steps: int = 0          # started more than one step period behind the schedule
+    resyncs: int = 0             # behind by more than MAX_LAG_S: schedule restarted
+    max_lag_s: float = 0.0       # wall, largest delay of a step behind its schedule
+    wall_s: float = 0.0          # wall time from release to the end
+    sim_s: float = 0.0
+
+
+def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
+             duration_s: float, stop: threading.Event, start: threading.Event,
+             clock: Clock) -> LoopStats:
+    """Run the ship on the wall-clock schedule until stop, or duration_s of simulated time.
+
+    Args:
+        ship, out, truth: the parts. speed: simulated seconds per wall second, > 0.
+        duration_s: simulated end time [s]. stop: set to end. start: set to release the
+            hold (set it before calling for no hold). clock: the wall clock (monotonic).
+    Returns:
+        The loop's counters.
+    """
+    st = LoopStats()
+    # Two samples at t = 0, as the lockstep runner draws them (one seeds the controller,
+    # one is its first step): the autopilot uses the first (the second has the same
+    # time_boot_ms), and both runners see the same noise sequence afterwards.
+    first = ship.sample()
+    next_frame = clock.now()
+    while not start.is_set() and not stop.is_set():
+        now = clock.now()
+        ship.service_links(now)
+        if now >= next_frame:
+            out.send(first, ship.frame)
+            next_frame = now + HOLD_FRAME_PERIOD_S
+        stop.wait(0.01)
+    if stop.is_set():
+        return st
+    log.info("released at t = %.1f s, speed %.1fx", ship.t_s, speed)
+    out.send(first, ship.frame)
+    period = ship.sim.dt_s / speed
+    wall0 = wall_start = clock.now()
+    k0 = 0
+    next_progress = PROGRESS_EVERY_S
+    while not stop.is_set() and ship.t_s < duration_s - 1e-9:
+        now = clock.now()
+        due = wall0 + (ship.steps - k0) * period
+        if now < due:
+            time.sleep(min(due - now, 0.05))
+            continue
+        lag = now - due
+        st.max_lag_s = max(st.max_lag_s, lag)
+        if lag > period:
+            st.late_steps += 1
+        if lag > MAX_LAG_S:
+            st.resyncs += 1
+            log.warning("%.2f s behind the schedule at t = %.1f s: restarting it", lag, ship.t_s)
+            wall0, k0 = now, ship.steps
+        if ship.at_sample:
+            nav = ship.sample()
+            out.send(nav, ship.frame)
+            truth.write(ship.truth_row())
+            st.samples += 1
+        ship.step(now)
+        if ship.t_s >= next_progress:
+            next_progress += PROGRESS_EVERY_S
+            log.info("t = %.0f s, lag %.3f s, CAN commands %d", ship.t_s, lag, ship.node.stats.commands)
+    st.steps = ship.steps
+    st.sim_s = ship.t_s
+    st.wall_s = clock.now() - wall_start
+    return st
+
+
+# -- command line ---------------------------------------------------------------------------
+
+def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of `sim-bridge sitl` (defaults: configs/autopilot/sitl.yaml's links)."""
+    p.add_argument("--scenario", required=True, help="scenario YAML (configs/scenarios/*.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value before validation")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--duration-s", type=float, default=None,
+                   help="simulated end time (default: the scenario's duration_s)")
+    p.add_argument("--nav-url", default="udpout:127.0.0.1:14660",
+                   help="where the autopilot's nav input listens (udpout:HOST:PORT)")
+    p.add_argument("--can-interface", default="udp_multicast",
+                   choices=["socketcan", "udp_multicast", "virtual"])
+    p.add_argument("--can-channel", default="ff01::6472:6f6e:6563:616e",
+                   help="can0/vcan0, or an IPv6 interface-local group ff01::... (udp_multicast)")
+    p.add_argument("--can-port", type=int, default=43200, help="UDP port (udp_multicast)")
+    p.add_argument("--can-hop-limit", type=int, default=0)
+    p.add_argument("--can-log", default=None, help="CAN log file (.asc or .blf)")
+    p.add_argument("--node-id", type=int, default=20, help="the servo's DroneCAN node id")
+    p.add_argument("--autopilot-node-id", type=int, default=10,
+                   help="accept commands only from this node (0: any)")
+    p.add_argument("--actuator-id", type=int, default=0)
+    p.add_argument("--command-timeout-s", type=float, default=0.5,
+                   help="wall seconds without a command before the servo holds its angle")
+    p.add_argument("--truth", default=None, help="write the truth CSV here")
+    p.add_argument("--hold", action="store_true",
+                   help="keep time at 0 (sending the t = 0 sample) until SIGUSR1")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def register_sitl(subparsers: Any) -> argparse.ArgumentParser:
+    """Register `sitl` on an argparse subparsers object (sim_bridge/cli.py registry)."""
+    p = subparsers.add_parser("sitl", help="the simulator process of a SITL run (docs/sitl.md)")
+    add_sitl_arguments(p)
+    p.set_defaults(func=run_sitl_process)
+    return p
+
+
+def _parse_sets(items: list[str]) -> list[tuple[str, Any]]:
+    out = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item!r}: expected dotted.key=value")
+        out.append((key.strip(), parse_set_value(text)))
+    return out
+
+
+def run_sitl_process(args: argparse.Namespace) -> int:
+    """The process: set up, run until a signal or the end time, print counters."""
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", force=True)
+    stop, start = threading.Event(), threading.Event()
+    # handlers first: the orchestrator may signal as soon as frames flow
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: start.set())
+    if not args.hold:
+        start.set()
+    out = node = None
+    try:
+        if not args.speed > 0.0:
+            raise ConfigError(f"--speed {args.speed}: expected > 0")
+        sc = load_sim_scenario(args.scenario, _parse_sets(args.set))
+        limits = load_vessel(sc.vessel_path).servo
+        node_cfg = CanServoNodeConfig(node_id=args.node_id,
+                                      autopilot_node_id=args.autopilot_node_id or None,
+                                      actuator_id=args.actuator_id,
+                                      command_timeout_s=args.command_timeout_s)
+        out = NavOutput(args.nav_url)
+        node = CanServoNode(open_can_bus(args.can_interface, args.can_channel, args.can_port,
+                                         args.can_hop_limit, args.can_log), node_cfg, limits)
+        ship = SitlShip(sc, node)        # builds the environment: its section is checked here
+    except (ConfigError, CanBusError) as err:
+        print(f"sim-bridge sitl: {err}", file=sys.stderr)
+        for part in (node, out):
+            if part is not None:
+                part.close()
+        return 2
+    truth = TruthWriter(Path(args.truth) if args.truth else None)
+    duration = args.duration_s if args.duration_s is not None else sc.duration_s
+    log.info("scenario %s, seed %d, speed %.1fx, nav to %s, CAN %s %s:%s, origin %.6f %.6f",
+             args.scenario, sc.seed, args.speed, args.nav_url, args.can_interface, args.can_channel,
+             args.can_port, sc.origin.lat_deg, sc.origin.lon_deg)
+    with node:
+        try:
+            stats = run_loop(ship, out, truth, args.speed, duration, stop, start, MonotonicClock())
+        finally:
+            truth.close()
+            out.close()
+        summary = {"loop": dataclasses.asdict(stats), "nav_samples_sent": out.samples,
+                   "nav_send_errors": out.send_errors, "node_errors": ship.node_errors,
+                   "truth_rows": truth.rows, "rudder_deg": math.degrees(node.angle_rad),
+                   "servo": dataclasses.asdict(node.stats)}
+    log.info("stopped at t = %.1f s after %.1f s wall (%d late steps)", stats.sim_s, stats.wall_s,
+             stats.late_steps)
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point for `python -m sim_bridge.sitl` (the same options, no subcommand word)."""
+    p = add_sitl_arguments(argparse.ArgumentParser(prog="sim-bridge sitl", description=__doc__,
+                                                   formatter_class=argparse.RawDescriptionHelpFormatter))
+    return run_sitl_process(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
