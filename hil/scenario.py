@@ -36,6 +36,15 @@ class SensorNoise:
 
 
 @dataclass(frozen=True)
+class GeoOrigin:
+    """Geodetic position [deg, WGS-84] of the local origin (north 0, east 0), for SITL's
+    MAVLink links (sim_bridge.sitl.GeoOrigin reads the same key); off Dalian by default."""
+
+    lat_deg: float = 38.60
+    lon_deg: float = 121.90
+
+
+@dataclass(frozen=True)
 class ScoringParams:
     acquire_m: float = 20.0           # a leg's straight starts when |y_e| first drops below this
     min_straight_m: float = 200.0     # legs with less straight than this are not scored
@@ -57,6 +66,7 @@ class Scenario:
     scoring: ScoringParams = field(default_factory=ScoringParams)
     environment: dict[str, Any] = field(default_factory=dict)   # sim_bridge EnvironmentConfig
     controller: dict[str, Any] = field(default_factory=dict)    # autopilot ControllerConfig
+    origin: GeoOrigin = field(default_factory=GeoOrigin)         # local frame <-> lat/lon (SITL)
     base_dir: str = "."
 
     def __post_init__(self) -> None:
