@@ -15,6 +15,8 @@ Shutdown on SIGINT/SIGTERM: rudder amidships first (sent on the bus), then close
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
 import math
 import signal
@@ -68,6 +70,19 @@ def nav_factories() -> dict[str, Callable[..., NavSource]]:
 
 
 @dataclass
+class ControlTaskStats:
+    """Timing of the control task on the control clock (logged at shutdown).
+
+    In SITL a late step means the loop missed at least one simulator frame, i.e. the
+    autopilot did not keep up with the speed-up (docs/sitl.md).
+    """
+
+    steps: int = 0
+    late: int = 0              # dt > 1.5 control periods
+    max_dt_s: float = 0.0
+
+
+@dataclass
 class RudderView:
     """Rudder state for telemetry (implements mavlink_vehicle.RudderState)."""
 
@@ -114,6 +129,7 @@ class Autopilot:
                                       tlog_path=tlog)
         self._last_control_s: float | None = None
         self.control_errors = 0
+        self.control_stats = ControlTaskStats()
         self._nav_was_ok = False
 
     # -- configuration changes from PARAM_SET -------------------------------------------
@@ -147,6 +163,11 @@ class Autopilot:
     def control(self) -> None:
         now = self.control_clock.now()
         dt = 0.0 if self._last_control_s is None else now - self._last_control_s
+        if self._last_control_s is not None:
+            st = self.control_stats
+            st.steps += 1
+            st.late += dt > 1.5 * self.cfg.controller.sample_s
+            st.max_dt_s = max(st.max_dt_s, dt)
         self._last_control_s = now
         nav = self.nav.latest(now)
         if dt > MAX_CONTROL_GAP_S and nav is not None and self.manager.armed:
@@ -200,6 +221,7 @@ class Autopilot:
         if self._closed:
             return
         self._closed = True
+        log.info("control task: %s", json.dumps(dataclasses.asdict(self.control_stats)))
         try:
             self.manager.disarm()
             self.rudder.command_rad = 0.0
