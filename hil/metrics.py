@@ -5,8 +5,8 @@ Definitions (docs/results.md):
   leg on the outside of the turn (positive y_e side opposite to the turn direction), as
   long as that leg is active; 0 when the ship never crosses to the outside.
 - straights: on each leg, from the first time |y_e| < acquire_m after the switch to it,
-  until the ship is within (acceptance radius + prediction horizon distance) of the leg's
-  end waypoint, where the controller deliberately starts turning.
+  until the ship is within (that waypoint's circle of acceptance + prediction horizon
+  distance) of the leg's end waypoint, where the controller deliberately starts turning.
 - TEEF = mean |f_hat - f| [rad/s^2], TEER = mean |r_hat - r| [deg/s] over the whole run
   (paper Eq. 27), with the true f = r_dot + r/T - (K/T) delta_actual (design K, T).
 """
@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from autopilot.guidance.path import Path
+from autopilot.types import Waypoint
 from autopilot.units import wrap_pi
 from hil.lockstep import RunResult
 
@@ -54,6 +56,7 @@ def score(result: RunResult) -> dict[str, Any]:
     g = cfg.guidance
     speed = float(np.median(tr["sog_mps"]))
     horizon_m = g.prediction_steps * g.prediction_step_s * speed if g.law == "backstepping" else 0.0
+    path = Path([Waypoint(n, e) for n, e in wps], g.acceptance_radius_m, g.wheel_over_turn_radius_m)
     straight = np.zeros(len(t), dtype=bool)
     legs_scored = 0
     for i in range(1, len(wps)):
@@ -65,7 +68,7 @@ def score(result: RunResult) -> dict[str, Any]:
             continue
         n_end, e_end = wps[i]
         dist_to_go = np.hypot(tr["north_m"][sel] - n_end, tr["east_m"][sel] - e_end)
-        radius = g.acceptance_radius_m if g.switching != "normal_line" else 0.0
+        radius = path.radius(i) if g.switching != "normal_line" else 0.0
         if i == len(wps) - 1:
             keep = sel >= acq[0]            # last leg: straight to the end of the run
         else:

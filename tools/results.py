@@ -30,6 +30,9 @@ PAPER_OBSERVER = [("controller.heading.observer_bandwidth_rad_s", None),
                   ("controller.heading.allow_unstable_observer", True)]
 PAPER = [("controller.preset", "paper")]
 NO_NOISE = [("sensors", {})]
+# circles of acceptance sized by each turn as the wheel-over distance R tan(|turn|/2)
+WHEEL_OVER = [("controller.guidance.wheel_over_turn_radius_m", 2100.0),
+              ("controller.guidance.prediction_step_s", 1.25)]
 # Inside its linear zone |e| < dz the PESO is a LESO with every gain multiplied by
 # c = dz^(-2/3); with the paper's gains, h = 0.1 s and the automatic zone dz = 2 (h k1)^1.5:
 _C = (2.0 * (0.1 * 1.2) ** 1.5) ** (-2.0 / 3.0)
@@ -46,6 +49,8 @@ EXPERIMENTS: dict[str, list[tuple[str, list[tuple[str, Any]]]]] = {
         ("paper n=0", PAPER + [("controller.guidance.prediction_steps", 0)]),
         ("paper literal n=40", PAPER + [("controller.guidance.prediction_mode", "literal")]),
         ("ILOS+PID", BASELINE),
+        ("default, turn-sized wheel-over n=40", WHEEL_OVER),
+        ("default, turn-sized wheel-over n=0", WHEEL_OVER + [("controller.guidance.prediction_steps", 0)]),
     ],
     "paper_observer": [
         ("default LESO", []),

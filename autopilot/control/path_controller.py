@@ -102,12 +102,14 @@ class PathController:
         """
         self._build(cfg)   # raises ConfigError before anything changes if refused
         self.cfg = cfg
+        if self.path is not None:       # circles of acceptance depend on the configuration
+            self.path = self._make_path(self.path.waypoints)
         if nav is not None:
             self.reset(nav, rudder_rad)
 
     def set_path(self, waypoints: Sequence[Waypoint], active_index: int = 1) -> None:
         """Follow the polyline `waypoints`, steering first to waypoint `active_index`."""
-        self.path = Path(waypoints)
+        self.path = self._make_path(waypoints)
         self.active_index = max(1, min(active_index, self.path.last_index))
         self.finished = False
 
@@ -117,10 +119,9 @@ class PathController:
         self.heading.reset(nav.heading_rad, r, rudder_rad)
         self.guidance.reset(nav.sideslip_rad)
 
-    def _radius(self, index: int) -> float:
-        assert self.path is not None
-        wp = self.path.waypoints[index]
-        return wp.acceptance_m if wp.acceptance_m else self.cfg.guidance.acceptance_radius_m
+    def _make_path(self, waypoints: Sequence[Waypoint]) -> Path:
+        g = self.cfg.guidance
+        return Path(waypoints, g.acceptance_radius_m, g.wheel_over_turn_radius_m)
 
     def _advance(self, nav: NavState) -> tuple[int, ...]:
         assert self.path is not None
@@ -128,7 +129,7 @@ class PathController:
         g = self.cfg.guidance
         while not self.finished:
             leg = self.path.leg_to(self.active_index)
-            if not passed_waypoint(leg, nav.north_m, nav.east_m, g.switching, self._radius(self.active_index)):
+            if not passed_waypoint(leg, nav.north_m, nav.east_m, g.switching, self.path.radius(self.active_index)):
                 break
             reached.append(self.active_index)
             if self.active_index >= self.path.last_index:

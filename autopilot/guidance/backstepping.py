@@ -113,7 +113,7 @@ class BacksteppingGuidance:
                                       state.rudder_rad, state.f_hat_rad_s2,
                                       state.b0_per_s2, state.time_constant_s)
             pred = predict_errors(pred_in, path, active_index, p.prediction_steps,
-                                  p.prediction_step_s, p.switching, p.acceptance_radius_m)
+                                  p.prediction_step_s, p.switching)
             if p.prediction_mode == "leg_aware":
                 chi, y_big = combine_leg_aware(y_e, active_index, pred.legs, pred.errors_m, path, p)
                 psi_d = wrap_pi(chi - beta)

@@ -25,6 +25,9 @@ class GuidanceParams:
     prediction_mode: Literal["leg_aware", "literal"] = "leg_aware"
     switching: Literal["circle", "normal_line", "either"] = "either"
     acceptance_radius_m: float = 750.0   # circle of acceptance = wheel-over distance
+    # > 0: size each waypoint's circle by its turn, max(acceptance_radius_m, R tan(|turn|/2)),
+    # the wheel-over distance of a turn on a circle of this radius; 0: one fixed circle.
+    wheel_over_turn_radius_m: float = 0.0
     sideslip_filter_s: float = 90.0      # low-pass time constant of beta (0 = unfiltered)
     use_sideslip: bool = True            # include -beta in Eq. 12
     # ILOS baseline (Fossen): chi_d = theta - atan((y_e + sigma y_int) / Delta)
@@ -47,6 +50,8 @@ class GuidanceParams:
             raise ConfigError(f"prediction_step_s={self.prediction_step_s}: expected > 0")
         if self.acceptance_radius_m < 0.0:
             raise ConfigError(f"acceptance_radius_m={self.acceptance_radius_m}: expected >= 0")
+        if self.wheel_over_turn_radius_m < 0.0:
+            raise ConfigError(f"wheel_over_turn_radius_m={self.wheel_over_turn_radius_m}: expected >= 0")
         if self.sideslip_filter_s < 0.0:
             raise ConfigError(f"sideslip_filter_s={self.sideslip_filter_s}: expected >= 0")
         if self.ilos_integration_band_m <= 0.0:

@@ -44,16 +44,27 @@ class Leg:
         return dn * self.cos_t + de * self.sin_t, -dn * self.sin_t + de * self.cos_t
 
 
+def wheel_over_radius(turn_rad: float, turn_radius_m: float) -> float:
+    """Distance before a waypoint at which a turn of |turn_rad| on a circle of radius
+    turn_radius_m must start so that the arc is tangent to both legs: R tan(|turn|/2)."""
+    return turn_radius_m * math.tan(min(abs(turn_rad), math.radians(170.0)) / 2.0)
+
+
 class Path:
     """A polyline of waypoints; legs[i] ends at waypoint i + 1.
 
     Args:
         waypoints: at least two points; the first is where the path starts.
+        acceptance_radius_m: circle of acceptance of every waypoint without its own radius,
+            and the least radius when sized by the turn.
+        turn_radius_m: > 0 sizes each inner waypoint's circle as the wheel-over distance of
+            its turn, max(acceptance_radius_m, R tan(|turn|/2)); 0 keeps one fixed circle.
     Raises:
         ValueError: fewer than two waypoints or a zero-length leg.
     """
 
-    def __init__(self, waypoints: Sequence[Waypoint]) -> None:
+    def __init__(self, waypoints: Sequence[Waypoint], acceptance_radius_m: float = 0.0,
+                 turn_radius_m: float = 0.0) -> None:
         if len(waypoints) < 2:
             raise ValueError("a path needs at least two waypoints")
         self.waypoints = tuple(waypoints)
@@ -62,6 +73,28 @@ class Path:
         for leg in self.legs:
             if leg.length_m < 1e-3:
                 raise ValueError(f"waypoint {leg.index} repeats waypoint {leg.index - 1}")
+        radii = [acceptance_radius_m]
+        for i in range(1, len(waypoints)):
+            own = waypoints[i].acceptance_m
+            if own:
+                radii.append(own)
+            elif turn_radius_m > 0.0 and i < len(waypoints) - 1:
+                turn = self.turn_angle_rad(i)
+                radii.append(max(acceptance_radius_m, wheel_over_radius(turn, turn_radius_m)))
+            else:
+                radii.append(acceptance_radius_m)
+        self.radii_m = tuple(radii)
+
+    def turn_angle_rad(self, index: int) -> float:
+        """Signed course change at waypoint `index` (positive = starboard turn); 0 at the ends."""
+        if not 0 < index < len(self.waypoints) - 1:
+            return 0.0
+        d = self.legs[index].theta_rad - self.legs[index - 1].theta_rad
+        return (d + math.pi) % (2.0 * math.pi) - math.pi
+
+    def radius(self, index: int) -> float:
+        """Circle of acceptance of waypoint `index` [m]."""
+        return self.radii_m[index]
 
     def leg_to(self, index: int) -> Leg:
         """The leg that ends at waypoint `index` (1 .. len - 1)."""

@@ -40,12 +40,14 @@ class PredictedErrors:
 
 
 def predict_errors(p: PredictionInput, path: Path, active_index: int, steps: int,
-                   step_s: float, rule: SwitchRule, radius_m: float) -> PredictedErrors:
+                   step_s: float, rule: SwitchRule, radius_m: float | None = None) -> PredictedErrors:
     """Predict `steps` future positions with step `step_s` and their cross-track errors.
 
     Args:
         p: present state. path: the mission path. active_index: the waypoint steered to.
-        steps: n (>= 0). step_s: T1 [s]. rule, radius_m: waypoint switching rule.
+        steps: n (>= 0). step_s: T1 [s]. rule: waypoint switching rule.
+        radius_m: one circle of acceptance for every waypoint; None (the controller's way)
+            uses the path's own per-waypoint radii, i.e. exactly the real switching rule.
     Returns:
         Per-point leg index and cross-track errors (Eq. 10).
     """
@@ -65,7 +67,8 @@ def predict_errors(p: PredictionInput, path: Path, active_index: int, steps: int
         e += step_s * speed * sin(chi)
         psi += step_s * r
         r += step_s * (a * r + bu)
-        while index < last and passed_waypoint(leg, n, e, rule, radius_m):
+        while index < last and passed_waypoint(leg, n, e, rule,
+                                               path.radii_m[index] if radius_m is None else radius_m):
             index += 1
             leg = path.leg_to(index)
         dn, de = n - leg.start_n_m, e - leg.start_e_m

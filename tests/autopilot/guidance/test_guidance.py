@@ -58,11 +58,12 @@ def test_predicted_points_past_switching_point_pull_toward_next_leg():
     common = dict(prediction_steps=40, prediction_step_s=2.0, switching="circle",
                   acceptance_radius_m=200.0, sideslip_filter_s=0.0)
     s = state(500, 0.0)
+    path = Path(NORTH_THEN_EAST.waypoints, acceptance_radius_m=200.0)
     aware = BacksteppingGuidance(GuidanceParams(prediction_mode="leg_aware", **common)).update(
-        NORTH_THEN_EAST, 1, s, 0.1)
+        path, 1, s, 0.1)
     literal = BacksteppingGuidance(GuidanceParams(prediction_mode="literal", **common)).update(
-        NORTH_THEN_EAST, 1, s, 0.1)
-    pred = predict_errors(s, NORTH_THEN_EAST, 1, 40, 2.0, "circle", 200.0)
+        path, 1, s, 0.1)
+    pred = predict_errors(s, path, 1, 40, 2.0, "circle")
     assert 2 in pred.legs                      # the horizon crosses the switching point
     assert math.degrees(aware.psi_d_rad) > 5.0     # starboard, towards the corner
     assert math.degrees(literal.psi_d_rad) < -5.0  # port, away from it
@@ -88,3 +89,28 @@ def test_sideslip_filter_time_constant():
 def test_path_rejects_repeated_waypoint():
     with pytest.raises(ValueError, match="repeats"):
         Path([Waypoint(0, 0), Waypoint(0, 0)])
+
+
+@pytest.mark.parametrize("turn_deg, expected_m", [(90.0, 1500.0), (45.0, 1500.0 * math.tan(math.radians(22.5))),
+                                                  (10.0, 300.0)])
+def test_wheel_over_circle_sized_by_the_turn(turn_deg, expected_m):
+    """R tan(|turn|/2) with R = 1500 m, never below the fixed 300 m circle."""
+    t = math.radians(turn_deg)
+    wps = [Waypoint(0, 0), Waypoint(2000, 0), Waypoint(2000 + 2000 * math.cos(t), 2000 * math.sin(t))]
+    path = Path(wps, acceptance_radius_m=300.0, turn_radius_m=1500.0)
+    assert math.degrees(path.turn_angle_rad(1)) == pytest.approx(turn_deg)
+    assert path.radius(1) == pytest.approx(expected_m)
+    assert path.radius(2) == 300.0                     # the last waypoint: the fixed circle
+    own = Path([wps[0], Waypoint(2000, 0, acceptance_m=55.0), wps[2]], 300.0, 1500.0)
+    assert own.radius(1) == 55.0                      # a mission item's own radius wins
+
+
+def test_predictor_uses_the_same_per_waypoint_circles_as_the_switching():
+    wps = [Waypoint(0, 0), Waypoint(2000, 0), Waypoint(2000, 2000)]
+    path = Path(wps, acceptance_radius_m=100.0, turn_radius_m=1000.0)   # 1000 m circle at wp 1
+    s = state(500.0, 0.0)               # 7.2 m/s north: 40 x 2 s reaches north 1076 m
+    pred = predict_errors(s, path, 1, 40, 2.0, "circle")
+    first_next = pred.legs.index(2)
+    # switched once the predicted point is 1000 m from the waypoint (north >= 1000 m)
+    assert 500.0 + 7.2 * 2.0 * (first_next + 1) >= 1000.0
+    assert 500.0 + 7.2 * 2.0 * first_next < 1000.0
