@@ -1,0 +1,94 @@
+"""sim_bridge.sitl without processes: scenario sections, sensors, servo node in the loop."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot import dronecan_wire as wire
+from autopilot.configio import ConfigError
+from hil import scenario as hil_scenario
+from hil.lockstep import nav_from_sim
+from sim_bridge import sitl
+from sim_bridge.can_servo_node import CanServoNode, CanServoNodeConfig
+
+REPO = Path(__file__).resolve().parents[2]
+PAPER = REPO / "configs" / "scenarios" / "paper_prediction.yaml"
+
+
+@pytest.mark.parametrize("ours, theirs", [
+    (sitl.InitialState, hil_scenario.InitialState),
+    (sitl.SensorNoise, hil_scenario.SensorNoise),
+    (sitl.GeoOrigin, hil_scenario.GeoOrigin),
+])
+def test_sections_match_hil_scenario(ours, theirs):
+    # the two processes read one file: same keys, same defaults
+    assert dataclasses.asdict(ours()) == dataclasses.asdict(theirs())
+
+
+def test_reads_the_paper_scenario_and_refuses_typos():
+    sc = sitl.load_sim_scenario(PAPER)
+    assert sc.sensors.heading_deg == 0.05 and sc.initial.east_m == 100.0 and sc.substeps == 1
+    assert sc.vessel_path.name == "yupeng.yaml"
+    with pytest.raises(ConfigError, match="sensor: unknown key"):
+        sitl.load_sim_scenario(PAPER, [("sensor.heading_deg", 1.0)])
+
+
+def test_sensors_draw_like_lockstep():
+    sc = sitl.load_sim_scenario(PAPER)
+    hs = hil_scenario.load_scenario(PAPER)
+    rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+    sim = sitl.build_simulator(sc, np.random.default_rng(1))
+    for _ in range(20):
+        a = sitl.sense(sim, sim.t_s, sc.sensors, rng_a)
+        b = nav_from_sim(sim, sim.t_s, hs.sensors, rng_b)
+        assert a == b
+        sim.step(0.1)
+
+
+def _node(channel: str) -> CanServoNode:
+    bus = wire.open_can_bus("virtual", channel)
+    from autopilot.types import ServoLimits
+    return CanServoNode(bus, CanServoNodeConfig(), ServoLimits(35.0, 5.0))
+
+
+def test_rudder_is_the_node_angle_and_holds_without_commands():
+    sc = sitl.load_sim_scenario(PAPER, [("initial.rudder_deg", 4.0)])
+    node = _node("sitl-test-hold")
+    ship = sitl.SitlShip(sc, node)
+    assert math.degrees(node.angle_rad) == pytest.approx(4.0)
+    sender = wire.open_can_bus("virtual", "sitl-test-hold")
+    tids = wire.TransferIdCounter()
+
+    def command(unitless: float) -> None:
+        msg = wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, unitless)])
+        for f in wire.encode_transfer(msg, 10, tids.next("cmd"), 8):
+            sender.send(f)
+
+    wall = 0.0
+    command(1.0)                         # full starboard: 35 deg at 5 deg/s of ship time
+    for _ in range(30):                  # 3 s of ship time in 0.3 s of wall time
+        wall += 0.01
+        ship.step(wall)
+        assert ship.sim.rudder_angle_rad == pytest.approx(node.angle_rad, abs=1e-12)
+    assert math.degrees(node.angle_rad) == pytest.approx(4.0 + 15.0, abs=1e-6)
+    for _ in range(100):                 # silence for 1 s of wall time: the node holds
+        wall += 0.01
+        ship.step(wall)
+    assert node.timed_out
+    held = node.angle_rad
+    for _ in range(10):
+        wall += 0.01
+        ship.step(wall)
+    assert node.angle_rad == held and ship.sim.rudder_angle_rad == pytest.approx(held, abs=1e-12)
+    for f in [wire.encode_transfer(wire.make_array_command([(0, wire.COMMAND_TYPE_POSITION, 1e9)]),
+                                   10, tids.next("cmd"), 8)[0]]:
+        sender.send(f)                   # garbage command: refused, counted, no crash
+    ship.step(wall + 0.01)
+    assert node.stats.commands_rejected >= 1 and ship.node_errors == 0
+    assert abs(math.degrees(ship.sim.rudder_angle_rad)) <= 35.0
+    sender.close()
+    node.close()
