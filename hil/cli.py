@@ -1,6 +1,7 @@
 """`hil` command line: run a scenario, compare variants.
 
-    hil run SCENARIO.yaml --lockstep --out DIR [--set dotted.key=value ...]
+    hil run SCENARIO.yaml --out DIR [--speed X] [--set dotted.key=value ...]   (SITL: two processes)
+    hil run SCENARIO.yaml --lockstep --out DIR [--set dotted.key=value ...]    (one process)
     hil compare SCENARIO.yaml --variant NAME:key=value[,key=value] ... [--out DIR]
 """
 from __future__ import annotations
@@ -41,17 +42,27 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hil.metrics import score
     from hil.report import write_run
     from hil.scenario import load_scenario, parse_sets
+    from hil.sitl import DEFAULT_SPEED, SitlError, run_sitl
 
-    if not args.lockstep:
-        print("only --lockstep runs exist yet; the cross-process SITL runner is the HIL issue",
-              file=sys.stderr)
-        return 2
     scenario = load_scenario(args.scenario, parse_sets(args.set))
-    result = run_lockstep(scenario)
-    metrics = score(result)
     out = Path(args.out)
+    if args.lockstep:
+        result = run_lockstep(scenario)
+    else:
+        try:
+            result = run_sitl(scenario, out, speed=args.speed or DEFAULT_SPEED)
+        except SitlError as err:
+            print(f"hil run: SITL failed: {err}", file=sys.stderr)
+            return 1
+    metrics = score(result)
+    sitl = getattr(result, "sitl", None)
+    if sitl:
+        metrics["sitl"] = sitl
     write_run(result, metrics, out)
     print(json.dumps({k: metrics[k] for k in ("scenario", "preset") + COMPARE_COLUMNS}, indent=2))
+    if sitl:
+        print(f"SITL at {sitl['speed']:g}x: {sitl['wall_total_s']:.0f} s wall, autopilot control "
+              f"{sitl['autopilot_control']}, logs and .tlog in {out}")
     print(f"wrote {out / 'metrics.json'}, {out / 'track.csv'}, {out / 'report.png'}")
     return 0
 
@@ -93,7 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run one scenario and write metrics, track and report")
     r.add_argument("scenario")
-    r.add_argument("--lockstep", action="store_true", help="vessel and controller in one process")
+    r.add_argument("--lockstep", action="store_true",
+                   help="vessel and controller in one process (default: SITL, two processes over "
+                        "MAVLink and DroneCAN)")
+    r.add_argument("--speed", type=float, default=None,
+                   help="SITL: simulated seconds per wall second (default: hil.sitl.DEFAULT_SPEED)")
     r.add_argument("--out", required=True)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     r.set_defaults(func=cmd_run)
