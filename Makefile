@@ -13,8 +13,10 @@ $(STAMP): pyproject.toml
 	$(VENV)/bin/pip install --quiet --no-deps 'MAVProxy>=1.8.75,<1.9'
 	touch $(STAMP)
 
+# The main job: SITL of the paper mission, autopilot and simulator as two processes over
+# MAVLink (UDP) and DroneCAN (udp_multicast), at 12x real time (about 4.5 min; docs/sitl.md).
 run: $(STAMP)
-	$(VENV)/bin/hil run configs/scenarios/paper_prediction.yaml --lockstep --out out/paper_prediction
+	$(VENV)/bin/hil run configs/scenarios/paper_prediction.yaml --speed 12 --out out/paper_prediction
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
