@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The main job: SITL of the paper mission, autopilot and simulator as two processes over
-# MAVLink (UDP) and DroneCAN (udp_multicast), at 12x real time (about 4.5 min; docs/sitl.md).
+# MAVLink (UDP) and DroneCAN (udp_multicast), at 12x real time (about 4.3 min; docs/sitl.md).
 run: $(STAMP)
 	$(VENV)/bin/hil run configs/scenarios/paper_prediction.yaml --speed 12 --out out/paper_prediction
 

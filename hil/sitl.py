@@ -69,7 +69,7 @@ log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[1]
 BASE_CONFIG = REPO / "configs" / "autopilot" / "sitl.yaml"
-DEFAULT_SPEED = 12.0             # make run: ~3040 s simulated in ~4.5 min (docs/sitl.md)
+DEFAULT_SPEED = 12.0             # make run: ~3040 s simulated in ~4.3 min (docs/sitl.md)
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
 GCS_SYSID, GCS_COMPID = 255, 190
 TELEMETRY_HZ = 50.0              # the vehicle's maximum stream rate (docs/mavlink.md)
