@@ -14,14 +14,11 @@ from typing import Any
 import numpy as np
 
 from autopilot.clock import ManualClock
-from autopilot.configio import from_mapping
 from autopilot.control.path_controller import ControllerConfig, PathController, controller_config
-from autopilot.types import NavState, Waypoint
+from autopilot.types import Waypoint
 from autopilot.units import wrap_pi
 from hil.scenario import Scenario
-from sim_bridge.mmg import ShipState
-from sim_bridge.simulator import VesselSimulator
-from sim_bridge.vessel import load_vessel
+from sim_bridge.scenario import build_simulator, sense
 
 log = logging.getLogger(__name__)
 
@@ -42,36 +39,6 @@ class RunResult:
     controller_rate_limited_fraction: float
 
 
-def build_environment(scenario: Scenario, rng: np.random.Generator):
-    """The scenario's environment (sim_bridge.environment), or None for calm water."""
-    if not scenario.environment:
-        return None
-    from sim_bridge.environment import Environment, EnvironmentConfig
-    cfg = from_mapping(EnvironmentConfig, scenario.environment, f"{scenario.name}: environment")
-    return Environment(cfg, rng)
-
-
-def nav_from_sim(sim: VesselSimulator, stamp_s: float, noise, rng: np.random.Generator) -> NavState:
-    """Simulated sensors: position, heading, yaw rate, SOG/COG (with seeded noise)."""
-    s = sim.state
-    n_m, e_m = s.north_m, s.east_m
-    psi = s.psi_rad
-    r = s.r_rad_s
-    sog, cog = sim.sog_mps, sim.cog_rad
-    if noise.position_m > 0.0:
-        n_m += rng.normal(0.0, noise.position_m)
-        e_m += rng.normal(0.0, noise.position_m)
-    if noise.heading_deg > 0.0:
-        psi += math.radians(rng.normal(0.0, noise.heading_deg))
-    if noise.yaw_rate_deg_s > 0.0:
-        r += math.radians(rng.normal(0.0, noise.yaw_rate_deg_s))
-    if noise.sog_mps > 0.0:
-        sog = abs(sog + rng.normal(0.0, noise.sog_mps))
-    if noise.cog_deg > 0.0:
-        cog += math.radians(rng.normal(0.0, noise.cog_deg))
-    return NavState(stamp_s, n_m, e_m, wrap_pi(psi), sog, wrap_pi(cog), yaw_rate_rad_s=r)
-
-
 def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None = None) -> RunResult:
     """Run one scenario to the end of its mission (or duration_s).
 
@@ -83,15 +50,9 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     from autopilot.control.presets import deep_merge
 
     rng = np.random.default_rng(scenario.seed)
-    vessel = load_vessel(scenario.vessel_path)
-    env = build_environment(scenario, rng)
     cfg = controller_config(deep_merge(scenario.controller, controller_overrides or {}),
                             f"{scenario.name}: controller")
-    ini = scenario.initial
-    state0 = ShipState(ini.u_mps, ini.v_mps, math.radians(ini.r_deg_s), ini.north_m, ini.east_m,
-                       math.radians(ini.heading_deg))
-    sim = VesselSimulator(vessel, env, state0, scenario.plant_step_s,
-                          rudder_rad=math.radians(ini.rudder_deg), propeller_rps=scenario.propeller_rps)
+    sim = build_simulator(scenario, rng)          # the same ship and draws as `sim-bridge sitl`
     ctl = PathController(cfg)
     ctl.set_path([Waypoint(n, e) for n, e in scenario.waypoints], active_index=1)
     clock = ManualClock(0.0)
@@ -101,7 +62,7 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     dt_c = substeps * scenario.plant_step_s
 
     rows: list[tuple] = []
-    nav = nav_from_sim(sim, clock.now(), scenario.sensors, rng)
+    nav = sense(sim, clock.now(), scenario.sensors, rng)
     ctl.reset(nav, sim.rudder_angle_rad)
     reached = 0
     finish_t: float | None = None
@@ -110,7 +71,7 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     steps = 0
     wall0 = time.perf_counter()
     while clock.now() < scenario.duration_s:
-        nav = nav_from_sim(sim, clock.now(), scenario.sensors, rng)
+        nav = sense(sim, clock.now(), scenario.sensors, rng)
         out = ctl.update(nav, sim.rudder_angle_rad, dt_c)
         reached += len(out.reached)
         if out.finished and finish_t is None:
@@ -134,4 +95,4 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     arr = np.array(rows, dtype=float)
     track = {name: arr[:, i] for i, name in enumerate(TRACK_COLUMNS)}
     return RunResult(scenario, cfg, track, wall, reached, finish_t is not None,
-                     vessel.principal.length_m, rate_limited / max(steps, 1))
+                     sim.params.principal.length_m, rate_limited / max(steps, 1))

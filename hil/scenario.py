@@ -11,37 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from autopilot.configio import ConfigError, from_mapping, load_yaml, parse_set_value, replace_dotted
-
-
-@dataclass(frozen=True)
-class InitialState:
-    north_m: float = 0.0
-    east_m: float = 0.0
-    heading_deg: float = 0.0
-    u_mps: float = 7.2
-    v_mps: float = 0.0
-    r_deg_s: float = 0.0
-    rudder_deg: float = 0.0
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Measurement noise added by the simulated sensors (seeded)."""
-
-    heading_deg: float = 0.0          # standard deviation
-    yaw_rate_deg_s: float = 0.0
-    position_m: float = 0.0
-    sog_mps: float = 0.0
-    cog_deg: float = 0.0
-
-
-@dataclass(frozen=True)
-class GeoOrigin:
-    """Geodetic position [deg, WGS-84] of the local origin (north 0, east 0), for SITL's
-    MAVLink links (sim_bridge.sitl.GeoOrigin reads the same key); off Dalian by default."""
-
-    lat_deg: float = 38.60
-    lon_deg: float = 121.90
+# The simulator owns its sections; both runners read them through the same classes.
+from sim_bridge.scenario import GeoOrigin, InitialState, SensorNoise  # noqa: F401
 
 
 @dataclass(frozen=True)

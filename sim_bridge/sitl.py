@@ -44,175 +44,31 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
 from autopilot.clock import Clock, MonotonicClock
-from autopilot.configio import ConfigError, from_mapping, load_yaml, parse_set_value, replace_dotted
+from autopilot.configio import ConfigError, parse_set_value
 from autopilot.dronecan_wire import CanBusError, open_can_bus
 from autopilot.geo import LocalFrame
 from autopilot.types import NavState
-from autopilot.units import wrap_pi
 from sim_bridge.can_servo_node import CanServoNode, CanServoNodeConfig
+from sim_bridge.scenario import SimScenario, build_simulator, load_sim_scenario, sense
 from sim_bridge.mavlink_out import NAV_COMPID, NAV_SYSID, mavlink2, nav_messages
-from sim_bridge.mmg import ShipState
 from sim_bridge.servo import RudderServo
-from sim_bridge.simulator import VesselSimulator
 from sim_bridge.vessel import load_vessel
 
 log = logging.getLogger(__name__)
 
-# Scenario keys owned by other parts (hil: mission, scoring; autopilot: controller).
-FOREIGN_KEYS = ("name", "waypoints", "after_finish_s", "scoring", "controller")
 TRUTH_COLUMNS = ("t_s", "north_m", "east_m", "psi_rad", "u_mps", "v_mps", "r_rad_s",
                  "rudder_rad", "rudder_cmd_rad", "sog_mps", "cog_rad", "yaw_accel_rad_s2",
                  "can_commands", "servo_timed_out")
 HOLD_FRAME_PERIOD_S = 0.2     # wall: the t = 0 sample while held
 MAX_LAG_S = 1.0               # wall: further behind the schedule than this, restart it
 PROGRESS_EVERY_S = 300.0      # simulated: one INFO line
-
-
-# -- the simulator's sections of a scenario (hil/scenario.py reads the same file) ----------
-
-@dataclass(frozen=True)
-class InitialState:
-    """Ship state at t = 0 (same keys and defaults as hil.scenario.InitialState)."""
-
-    north_m: float = 0.0
-    east_m: float = 0.0
-    heading_deg: float = 0.0
-    u_mps: float = 7.2
-    v_mps: float = 0.0
-    r_deg_s: float = 0.0
-    rudder_deg: float = 0.0
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Standard deviations of the simulated sensors' noise (as hil.scenario.SensorNoise)."""
-
-    heading_deg: float = 0.0
-    yaw_rate_deg_s: float = 0.0
-    position_m: float = 0.0
-    sog_mps: float = 0.0
-    cog_deg: float = 0.0
-
-
-@dataclass(frozen=True)
-class GeoOrigin:
-    """Geodetic position of the local frame's origin (north 0, east 0), WGS-84 [deg].
-
-    Default: in the Yellow Sea south-east of Dalian, where the paper's ship (Yupeng, the
-    Dalian Maritime University training ship) sails; the paper mission stays at sea.
-    """
-
-    lat_deg: float = 38.60
-    lon_deg: float = 121.90
-
-    def __post_init__(self) -> None:
-        LocalFrame(self.lat_deg, self.lon_deg)      # range check
-
-
-@dataclass(frozen=True)
-class SimScenario:
-    """What the simulator reads from a scenario file (see module doc)."""
-
-    vessel: str                                  # path, relative to the scenario file
-    seed: int = 1
-    duration_s: float = 5000.0                   # simulated; the loop ends here
-    plant_step_s: float = 0.1
-    controller_period_s: float = 0.1             # the sensors' sample period
-    propeller_rps: float | None = None
-    initial: InitialState = field(default_factory=InitialState)
-    sensors: SensorNoise = field(default_factory=SensorNoise)
-    environment: dict[str, Any] = field(default_factory=dict)
-    origin: GeoOrigin = field(default_factory=GeoOrigin)
-    base_dir: str = "."
-
-    def __post_init__(self) -> None:
-        if self.plant_step_s <= 0.0 or self.controller_period_s < self.plant_step_s:
-            raise ConfigError("plant_step_s must be > 0 and controller_period_s >= plant_step_s")
-        ratio = self.controller_period_s / self.plant_step_s
-        if abs(ratio - round(ratio)) > 1e-6:
-            raise ConfigError("controller_period_s must be a whole multiple of plant_step_s")
-        if self.duration_s <= 0.0:
-            raise ConfigError(f"duration_s={self.duration_s}: expected > 0")
-
-    @property
-    def vessel_path(self) -> Path:
-        return (Path(self.base_dir) / self.vessel).resolve()
-
-    @property
-    def substeps(self) -> int:
-        """Plant steps per sensor sample."""
-        return int(round(self.controller_period_s / self.plant_step_s))
-
-
-def load_sim_scenario(path: str | Path, sets: list[tuple[str, Any]] | None = None) -> SimScenario:
-    """Read the simulator's sections of a scenario file, with --set overrides.
-
-    Raises:
-        ConfigError: unknown key in the simulator's sections, wrong type, bad value.
-    """
-    p = Path(path)
-    data = load_yaml(p)
-    for key, value in sets or []:
-        data = replace_dotted(data, key, value)
-    for key in FOREIGN_KEYS:
-        data.pop(key, None)
-    data.setdefault("base_dir", str(p.parent))
-    return from_mapping(SimScenario, data, f"{p}:")
-
-
-# -- sensors and the simulated ship ---------------------------------------------------------
-
-def sense(sim: VesselSimulator, stamp_s: float, noise: SensorNoise,
-          rng: np.random.Generator) -> NavState:
-    """Simulated sensors: position, heading, yaw rate, SOG/COG with seeded noise.
-
-    The same model, and the same order of random draws, as hil.lockstep.nav_from_sim,
-    so a SITL run and a lockstep run of one scenario see the same noise sequence.
-
-    Args:
-        sim: the simulator. stamp_s: sample time [s]. noise: standard deviations.
-        rng: the scenario's generator (shared with the environment's gusts).
-    Returns:
-        The measured state (local frame; u/v not measured).
-    """
-    s = sim.state
-    n_m, e_m = s.north_m, s.east_m
-    psi = s.psi_rad
-    r = s.r_rad_s
-    sog, cog = sim.sog_mps, sim.cog_rad
-    if noise.position_m > 0.0:
-        n_m += rng.normal(0.0, noise.position_m)
-        e_m += rng.normal(0.0, noise.position_m)
-    if noise.heading_deg > 0.0:
-        psi += math.radians(rng.normal(0.0, noise.heading_deg))
-    if noise.yaw_rate_deg_s > 0.0:
-        r += math.radians(rng.normal(0.0, noise.yaw_rate_deg_s))
-    if noise.sog_mps > 0.0:
-        sog = abs(sog + rng.normal(0.0, noise.sog_mps))
-    if noise.cog_deg > 0.0:
-        cog += math.radians(rng.normal(0.0, noise.cog_deg))
-    return NavState(stamp_s, n_m, e_m, wrap_pi(psi), sog, wrap_pi(cog), yaw_rate_rad_s=r)
-
-
-def build_simulator(sc: SimScenario, rng: np.random.Generator) -> VesselSimulator:
-    """VesselSimulator of the scenario: vessel, environment (drawn from rng), initial state."""
-    vessel = load_vessel(sc.vessel_path)
-    env = None
-    if sc.environment:
-        from sim_bridge.environment import Environment, EnvironmentConfig
-        env = Environment(from_mapping(EnvironmentConfig, sc.environment, "environment"), rng)
-    ini = sc.initial
-    state0 = ShipState(ini.u_mps, ini.v_mps, math.radians(ini.r_deg_s), ini.north_m, ini.east_m,
-                       math.radians(ini.heading_deg))
-    return VesselSimulator(vessel, env, state0, sc.plant_step_s,
-                           rudder_rad=math.radians(ini.rudder_deg), propeller_rps=sc.propeller_rps)
 
 
 class SitlShip:

@@ -1,7 +1,6 @@
 """sim_bridge.sitl without processes: scenario sections, sensors, servo node in the loop."""
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -11,22 +10,12 @@ import pytest
 from autopilot import dronecan_wire as wire
 from autopilot.configio import ConfigError
 from hil import scenario as hil_scenario
-from hil.lockstep import nav_from_sim
 from sim_bridge import sitl
+from sim_bridge.scenario import InitialState, SensorNoise
 from sim_bridge.can_servo_node import CanServoNode, CanServoNodeConfig
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "scenarios" / "paper_prediction.yaml"
-
-
-@pytest.mark.parametrize("ours, theirs", [
-    (sitl.InitialState, hil_scenario.InitialState),
-    (sitl.SensorNoise, hil_scenario.SensorNoise),
-    (sitl.GeoOrigin, hil_scenario.GeoOrigin),
-])
-def test_sections_match_hil_scenario(ours, theirs):
-    # the two processes read one file: same keys, same defaults
-    assert dataclasses.asdict(ours()) == dataclasses.asdict(theirs())
 
 
 def test_reads_the_paper_scenario_and_refuses_typos():
@@ -37,16 +26,25 @@ def test_reads_the_paper_scenario_and_refuses_typos():
         sitl.load_sim_scenario(PAPER, [("sensor.heading_deg", 1.0)])
 
 
-def test_sensors_draw_like_lockstep():
+def test_sensors_are_exact_without_noise_and_draw_the_configured_sigma():
+    """The one sensor model of both runners (sim_bridge.scenario.sense)."""
     sc = sitl.load_sim_scenario(PAPER)
-    hs = hil_scenario.load_scenario(PAPER)
-    rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
     sim = sitl.build_simulator(sc, np.random.default_rng(1))
-    for _ in range(20):
-        a = sitl.sense(sim, sim.t_s, sc.sensors, rng_a)
-        b = nav_from_sim(sim, sim.t_s, hs.sensors, rng_b)
-        assert a == b
+    for _ in range(50):
         sim.step(0.1)
+    s = sim.state
+    exact = sitl.sense(sim, sim.t_s, SensorNoise(), np.random.default_rng(7))
+    assert (exact.north_m, exact.east_m, exact.yaw_rate_rad_s) == (s.north_m, s.east_m, s.r_rad_s)
+    assert exact.sog_mps == sim.sog_mps and exact.cog_rad == pytest.approx(sim.cog_rad)
+    rng = np.random.default_rng(7)
+    noisy = [sitl.sense(sim, sim.t_s, SensorNoise(heading_deg=0.5, position_m=2.0), rng)
+             for _ in range(4000)]
+    dpsi = np.degrees([(n.heading_rad - exact.heading_rad + math.pi) % (2 * math.pi) - math.pi
+                       for n in noisy])
+    assert np.std(dpsi) == pytest.approx(0.5, rel=0.05)
+    assert np.std([n.north_m - s.north_m for n in noisy]) == pytest.approx(2.0, rel=0.05)
+    # hil's lockstep runner reads the same sections into the same classes
+    assert hil_scenario.SensorNoise is SensorNoise and hil_scenario.InitialState is InitialState
 
 
 def _node(channel: str) -> CanServoNode:
