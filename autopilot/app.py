@@ -34,6 +34,7 @@ from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
 from autopilot.links.mavlink_nav import MavlinkNavSource, NavSource
 from autopilot.links.mavlink_vehicle import MavlinkVehicle
+from autopilot.links.nmea_nav import NmeaNavSource
 from autopilot.mission import MissionStore
 from autopilot.modes.auto import Auto
 from autopilot.modes.base import HOLD, SEV_CRITICAL, SEV_INFO, ModeContext
@@ -59,12 +60,15 @@ def rate_table(cfg: AutopilotConfig) -> tuple[tuple[str, float], ...]:
 
 
 def nav_factories() -> dict[str, Callable[..., NavSource]]:
-    """Nav sources by `nav.source` (NMEA arrives in its own issue)."""
+    """Nav sources by `nav.source` (docs/mavlink.md, docs/nmea.md)."""
     def mavlink(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
         return MavlinkNavSource(cfg.nav, clock, observe, own_sysid=cfg.mavlink.sysid)
 
     def nmea(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
-        raise ConfigError("nav.source: nmea is not implemented yet (next issue)")
+        if observe is not None:
+            raise ConfigError("nav.clock: sim needs nav.source: mavlink (NMEA carries no simulator "
+                              "time); use nav.clock: monotonic with nav.source: nmea")
+        return NmeaNavSource(cfg.nav, clock)
 
     return {"mavlink": mavlink, "nmea": nmea}
 

@@ -50,6 +50,17 @@ class NavConfig:
     stale_after_s: float = 1.0              # no valid sample for this long: no position
     max_skew_s: float = 0.2                 # position and attitude must be this close in time
     source_sysid: int | None = None         # accept only this system id (None: any but ours)
+    # --- source: nmea (autopilot/links/nmea_nav.py, docs/nmea.md). url is then udpin:HOST:PORT
+    # (listen), tcp:HOST:PORT (client), /dev/ttyUSB0[,BAUD] or a pyserial URL (loop://, socket://)
+    nmea_baud: int = 4800                   # serial, when the url gives none (IEC 61162-1: 4800)
+    nmea_position_max_age_s: float = 3.0    # no valid GGA/RMC/GLL this long: no NavState
+    nmea_heading_max_age_s: float = 1.5     # no valid THS/HDT/HDG/HDM this long: no NavState
+    nmea_velocity_max_age_s: float = 3.0    # older SOG/COG (RMC/VTG) is not used (SOG 0, COG = heading)
+    nmea_rate_max_age_s: float = 1.5        # older ROT is not used (yaw rate unknown)
+    nmea_require_checksum: bool = True      # False: also accept sentences without *hh (counted)
+    nmea_max_line_chars: int = 256          # longer sentences are rejected (82 is the standard's limit)
+    nmea_variation_deg: float | None = None  # magnetic variation, E positive, for HDM/HDG without one
+    nmea_reconnect_s: float = 2.0           # TCP / serial: wait this long before reopening
 
     def __post_init__(self) -> None:
         if (self.origin_lat_deg is None) != (self.origin_lon_deg is None):
@@ -58,6 +69,16 @@ class NavConfig:
             LocalFrame(self.origin_lat_deg, self.origin_lon_deg or 0.0)
         if self.stale_after_s <= 0.0 or self.max_skew_s <= 0.0:
             raise ConfigError("nav.stale_after_s and nav.max_skew_s must be > 0")
+        ages = (self.nmea_position_max_age_s, self.nmea_heading_max_age_s, self.nmea_velocity_max_age_s,
+                self.nmea_rate_max_age_s, self.nmea_reconnect_s)
+        if not all(0.0 < a <= 600.0 for a in ages):
+            raise ConfigError("nav.nmea_*_max_age_s and nav.nmea_reconnect_s: expected (0, 600] s")
+        if self.nmea_baud <= 0:
+            raise ConfigError(f"nav.nmea_baud={self.nmea_baud}: expected > 0")
+        if not 82 <= self.nmea_max_line_chars <= 4096:
+            raise ConfigError(f"nav.nmea_max_line_chars={self.nmea_max_line_chars}: expected [82, 4096]")
+        if self.nmea_variation_deg is not None and not -180.0 <= self.nmea_variation_deg <= 180.0:
+            raise ConfigError(f"nav.nmea_variation_deg={self.nmea_variation_deg}: expected [-180, 180]")
 
 
 @dataclass
