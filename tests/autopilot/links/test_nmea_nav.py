@@ -1,0 +1,647 @@
+"""NMEA 0183 nav input: the recorded logs, validity flags, heading priority, staleness, bad
+input, reassembly, and the UDP/TCP/serial transports (docs/nmea.md)."""
+from __future__ import annotations
+
+import math
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pynmea2
+import pytest
+
+from autopilot.app import nav_factories
+from autopilot.clock import ManualClock, SimFollowerClock
+from autopilot.config import config_from_mapping
+from autopilot.configio import ConfigError
+from autopilot.links.mavlink_nav import NavConfig
+from autopilot.links.nmea_nav import (
+    LineAssembler,
+    NmeaNavSource,
+    TcpTransport,
+    UdpTransport,
+    parse_sentence,
+    split_sentences,
+)
+from autopilot.units import KNOT_MPS
+
+REPO = Path(__file__).resolve().parents[3]
+DATA = REPO / ".." / "shared" / "data" / "nmea"     # CI copies shared/ beside the clone
+
+
+def nmea(body: str) -> str:
+    """'GPHDT,274.07,T' -> '$GPHDT,274.07,T*03' (checksum by pynmea2)."""
+    return f"${body}*{pynmea2.NMEASentence.checksum(body):02X}"
+
+
+class NoTransport:
+    """Bytes are given with feed(); nothing to read."""
+
+    restarts = failures = 0
+
+    def read(self):
+        return []
+
+    def close(self):
+        pass
+
+
+def make(clock=None, **kw) -> NmeaNavSource:
+    return NmeaNavSource(NavConfig(source="nmea", **kw), clock or ManualClock(0.0), transport=NoTransport())
+
+
+def lines(*sentences: str) -> bytes:
+    return "".join(s + "\r\n" for s in sentences).encode()
+
+
+def counts(src: NmeaNavSource) -> tuple[int, int, int, int, int]:
+    st = src.stats
+    return st.received, st.accepted, st.invalid, st.ignored, st.rejected
+
+
+# --- the recorded logs --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def data_dir() -> Path:
+    if not DATA.is_dir():
+        pytest.skip(f"recorded NMEA logs not found at {DATA.resolve()} (shared/ must sit beside the clone)")
+    return DATA
+
+
+def log_body(path: Path) -> tuple[bytes, int]:
+    """A log without its gpsd '#' header lines (README: not NMEA), and how many there were.
+
+    A file's end terminates its last line (pynmea2-data.log has no final newline); in a
+    live stream such a line would still be waiting for its LF.
+    """
+    raw = path.read_bytes()
+    kept = [ln for ln in raw.splitlines(keepends=True) if not ln.startswith(b"#")]
+    body = b"".join(kept)
+    if body and not body.endswith(b"\n"):
+        body += b"\n"
+    return body, len(raw.splitlines()) - len(kept)
+
+
+# Verified by reading the files (docs/nmea.md has the table). received = accepted + invalid +
+# ignored + rejected; received counts sentences, i.e. pieces of lines cut at each '$'/'!'.
+EXPECTED = {
+    # file: (header lines, received, accepted, invalid, ignored, rejected)
+    "bundg_zeus_9.log": (10, 4999, 2036, 0, 2963, 0),
+    "gp-320fw-2019-04-07-coldboot.log": (20, 139, 7, 37, 49, 46),
+    "humminbird-M37.log": (11, 98, 41, 0, 57, 0),
+    "nmea-rtk.log": (9, 244, 244, 0, 0, 0),
+    "pynmea2-data.log": (0, 5, 1, 0, 3, 1),
+    "pypilot.log": (4, 29, 7, 7, 15, 0),
+    "saab-r4.log": (4, 122, 72, 0, 50, 0),
+    "skytraq-PX1172RH_DS.log": (8, 198, 54, 0, 141, 3),
+}
+EXPECTED_BY = {
+    "bundg_zeus_9.log": dict(
+        accepted={"GGA": 138, "GLL": 147, "HDG": 1457, "RMC": 146, "VTG": 148},
+        invalid={}, rejected={},
+        ignored={"AAM": 147, "APB": 147, "BOD": 149, "DBT": 148, "DPT": 149, "GSA": 144, "GSV": 436,
+                 "MTW": 149, "MWD": 150, "MWV": 300, "RMB": 147, "VHW": 150, "VLW": 150, "XDR": 148,
+                 "XTE": 149, "ZDA": 154, "unknown GLC": 146}),
+    "gp-320fw-2019-04-07-coldboot.log": dict(
+        accepted={"GGA": 2, "GLL": 2, "RMC": 1, "VTG": 2},
+        invalid={"GGA quality 0": 8, "GLL status V": 6, "RMC status V": 15, "VTG mode N": 8},
+        ignored={"GSA": 15, "GSV": 27, "ZDA": 7},
+        rejected={"binary": 1, "checksum": 20, "no checksum": 6, "no start": 2, "unparseable": 17}),
+    "humminbird-M37.log": dict(
+        accepted={"GGA": 8, "GLL": 8, "RMC": 17, "VTG": 8}, invalid={}, rejected={},
+        ignored={"DPT": 33, "MTW": 16, "ZDA": 8}),
+    "nmea-rtk.log": dict(accepted={"GGA": 122, "RMC": 122}, invalid={}, ignored={}, rejected={}),
+    "pynmea2-data.log": dict(accepted={"GGA": 1}, invalid={}, ignored={"MWV": 1, "R00": 1, "RTE": 1},
+                             rejected={"no start": 1}),
+    "pypilot.log": dict(accepted={"ROT": 7}, invalid={"HDM without variation": 7}, ignored={"XDR": 15},
+                        rejected={}),
+    "saab-r4.log": dict(
+        accepted={"GGA": 12, "GLL": 12, "HDT": 12, "RMC": 12, "ROT": 12, "VTG": 12}, invalid={}, rejected={},
+        ignored={"DTM": 12, "PFEC": 12, "ZDA": 12, "encapsulated (AIS)": 14}),
+    "skytraq-PX1172RH_DS.log": dict(
+        accepted={"GGA": 9, "GLL": 9, "HDT": 9, "RMC": 9, "THS": 9, "VTG": 9}, invalid={},
+        ignored={"GSA": 36, "GSV": 42, "PSTI": 54, "ZDA": 9}, rejected={"no start": 3}),
+}
+
+
+def test_every_log_in_the_folder_has_expected_counts(data_dir):
+    assert sorted(p.name for p in data_dir.glob("*.log")) == sorted(EXPECTED)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_log_counts(data_dir, name):
+    body, header = log_body(data_dir / name)
+    src = make()
+    src.feed(body, 0.0)
+    st = src.stats
+    assert (header, *counts(src)) == EXPECTED[name]
+    assert st.received == st.accepted + st.invalid + st.ignored + st.rejected
+    by = EXPECTED_BY[name]
+    assert (st.accepted_by, st.invalid_by, st.ignored_by, st.rejected_by) == (
+        by["accepted"], by["invalid"], by["ignored"], by["rejected"])
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_log_counts_do_not_depend_on_chunking(data_dir, name):
+    """Lines split across datagrams/reads are reassembled: random chunks give the same counts."""
+    body, _ = log_body(data_dir / name)
+    rng = np.random.default_rng(7)
+    src = make()
+    i = 0
+    while i < len(body):
+        n = int(rng.integers(1, 120))
+        src.feed(body[i:i + n], 0.0)
+        i += n
+    assert counts(src) == EXPECTED[name][1:]
+
+
+def test_long_sentences_on_the_rtk_log_are_accepted_and_counted(data_dir):
+    body, _ = log_body(data_dir / "nmea-rtk.log")
+    src = make()
+    src.feed(body, 0.0)
+    assert src.stats.long_sentences == 244                    # every one is over 82 characters
+    # too strict a limit rejects them all (the standard's 82 incl. CR LF = 80 here)
+    strict = make(nmea_max_line_chars=82)
+    strict.feed(body, 0.0)
+    assert strict.stats.accepted == 0 and strict.stats.rejected_by == {"too long": 244}
+
+
+def _deg_min(deg: int, minutes: float) -> float:
+    return deg + minutes / 60.0
+
+
+@pytest.mark.parametrize("name, lat, lon, heading_deg, sog_kn, cog_deg, source", [
+    # last fixes in each file, converted by hand from ddmm.mmmm (S/W negative)
+    ("saab-r4.log", _deg_min(50, 12.7926), -_deg_min(8, 6.8796), 4.1, 0.5, 2.5, "HEHDT"),
+    ("skytraq-PX1172RH_DS.log", _deg_min(44, 4.1271062), -_deg_min(121, 18.8438377), 244.67, 0.0, 171.0,
+     "GNHDT"),
+    ("bundg_zeus_9.log", _deg_min(52, 50.8729), _deg_min(5, 18.5074), 233.4 + 1.3, None, None, "SDHDG"),
+])
+def test_log_final_state(data_dir, name, lat, lon, heading_deg, sog_kn, cog_deg, source):
+    body, _ = log_body(data_dir / name)
+    src = make()
+    src.feed(body, 0.0)
+    nav = src.latest(0.0)
+    assert nav is not None, src.why
+    assert src.frame is not None
+    got_lat, got_lon = src.frame.to_geodetic(nav.north_m, nav.east_m)
+    assert got_lat == pytest.approx(lat, abs=1e-8) and got_lon == pytest.approx(lon, abs=1e-8)
+    assert src.last_fix == pytest.approx((lat, lon), abs=1e-12)
+    assert math.degrees(nav.heading_rad) == pytest.approx(heading_deg, abs=1e-9)
+    assert src.heading_source == source
+    if sog_kn is not None:
+        assert nav.sog_mps == pytest.approx(sog_kn * KNOT_MPS)
+        assert math.degrees(nav.cog_rad) == pytest.approx(cog_deg)
+
+
+def test_rtk_log_keeps_eight_decimals_of_minutes(data_dir):
+    body, _ = log_body(data_dir / "nmea-rtk.log")
+    src = make()
+    src.feed(body, 0.0)
+    assert src.last_fix == pytest.approx((_deg_min(41, 34.50180366), -_deg_min(93, 45.03586734)), abs=1e-12)
+    assert src.variation_deg == pytest.approx(11.5982)
+    assert src.latest(0.0) is None and src.status == "missing" and "no valid heading" in src.why
+
+
+def test_humminbird_has_position_but_no_heading(data_dir):
+    body, _ = log_body(data_dir / "humminbird-M37.log")
+    src = make()
+    src.feed(body, 0.0)
+    assert src.latest(0.0) is None and src.why == "no valid heading yet"
+    assert src.last_fix == pytest.approx((_deg_min(44, 26.1219), -_deg_min(71, 40.4965)))
+    assert src.variation_deg == pytest.approx(-15.8)           # 15.8 W from RMC
+
+
+def test_pypilot_hdm_needs_variation(data_dir):
+    body, _ = log_body(data_dir / "pypilot.log")
+    src = make(nmea_variation_deg=-2.5)
+    src.feed(body, 0.0)
+    assert src.stats.accepted_by == {"HDM": 7, "ROT": 7} and src.stats.invalid == 0
+    hdg = src.best_heading(0.0)
+    assert hdg is not None and hdg.rank == 2 and math.degrees(hdg.heading_rad) == pytest.approx(218.652 - 2.5)
+    assert src._rate is not None and src._rate.yaw_rate_rad_s == pytest.approx(math.radians(0.014 / 60.0))
+    assert src.latest(0.0) is None and src.why == "no valid position yet"
+
+
+def test_coldboot_gives_no_position_after_the_reboot(data_dir):
+    body, _ = log_body(data_dir / "gp-320fw-2019-04-07-coldboot.log")
+    clock = ManualClock(0.0)
+    src = make(clock)
+    src.feed(body, 0.0)
+    # the last valid fix was before the reboot; everything since says "no fix"
+    assert src.last_fix == pytest.approx((_deg_min(48, 8.9993), _deg_min(11, 35.0798)))
+    assert src.latest(0.0) is None           # no heading in this file
+    assert src._invalid["position"][1] in ("GGA quality 0", "RMC status V", "GLL status V")
+
+
+# --- typed edge cases (nmea.md §3-5) -------------------------------------------------------
+def one(sentence: str, **kw):
+    return parse_sentence(sentence, 1.0, **kw)
+
+
+@pytest.mark.parametrize("sentence, lat, lon", [
+    (nmea("GPGGA,184353.07,1929.045,S,02410.506,E,1,04,2.6,100.00,M,-33.9,M,,0000"),
+     -_deg_min(19, 29.045), _deg_min(24, 10.506)),
+    (nmea("GPGGA,120000,3351.4100,S,15112.7800,E,4,12,0.6,5.0,M,20.0,M,,"), -33.856833333333, 151.213),
+    (nmea("GPRMC,120000,A,2254.4321,S,04310.1234,W,3.0,90.0,010125,,,A"),
+     -_deg_min(22, 54.4321), -_deg_min(43, 10.1234)),
+    (nmea("GPGLL,6000.0000,N,00000.5000,W,120000,A,D"), 60.0, -0.5 / 60.0),
+    (nmea("GPGGA,120000,0000.6000,S,17959.9999,W,1,08,1.0,0.0,M,0.0,M,,"), -0.01, -_deg_min(179, 59.9999)),
+])
+def test_hemispheres_give_signs(sentence, lat, lon):
+    out = one(sentence)
+    assert out.kind == "accepted", out
+    assert out.position.lat_deg == pytest.approx(lat, abs=1e-9)
+    assert out.position.lon_deg == pytest.approx(lon, abs=1e-9)
+
+
+@pytest.mark.parametrize("body, kind, reason", [
+    ("GPRMC,120000,V,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,N", "invalid", "RMC status V"),
+    ("GPRMC,120000,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,N", "invalid", "RMC mode N"),
+    ("GPRMC,120000,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,E", "invalid", "RMC mode E"),
+    ("GPRMC,120000,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,A,U", "invalid", "RMC nav status U"),
+    ("GPRMC,120000,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,D,S", "accepted", ""),
+    ("GPRMC,120000,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,E,F,V", "accepted", ""),   # V: no nav status
+    ("GPRMC,130711.00,A,5012.790800,N,00806.879600,W,0.5,3.0,010611,,N", "invalid", "RMC mode N"),  # Saab shift
+    ("GPRMC,120000,A,,,,,,,200818,,,A", "invalid", "RMC position empty"),
+    ("GPRMC,120000,A,5251.0093,,00518.8170,E,5.6,230.5,200818,,,A", "invalid", "RMC hemisphere missing"),
+    ("GPRMC,120000,A,0000.0000,N,00000.0000,E,,,200818,,,A", "invalid", "RMC position (0, 0)"),
+    ("GPRMC,120000,A,5261.0093,N,00518.8170,E,5.6,230.5,200818,,,A", "rejected", "malformed"),  # 61 minutes
+    ("GPRMC,120000,A,52x1.0093,N,00518.8170,E,5.6,230.5,200818,,,A", "rejected", "malformed"),
+    ("GPGGA,094736,5251.0094,N,00518.8172,E,0,12,0.60,-4,M,46.8,M,,", "invalid", "GGA quality 0"),
+    ("GPGGA,094736,5251.0094,N,00518.8172,E,6,12,0.60,-4,M,46.8,M,,", "invalid", "GGA quality 6"),
+    ("GPGGA,094736,5251.0094,N,00518.8172,E,X,12,0.60,-4,M,46.8,M,,", "rejected", "malformed"),
+    ("GPGGA,,,,,,0,,,,M,,M,,", "invalid", "GGA quality 0"),
+    ("GPGGA,094736,,,,,1,12,0.60,-4,M,46.8,M,,", "invalid", "GGA position empty"),
+    ("GPGGA,094736,5251.0094,N,00518.8172,E,,12,0.60,-4,M,46.8,M,,", "invalid", "GGA quality empty"),
+    ("GPGLL,5012.790800,N,00806.879600,W,130711,V,N", "invalid", "GLL status V"),
+    ("GPGLL,5012.790800,N,00806.879600,W,130711,A,N", "invalid", "GLL mode N"),
+    ("GPVTG,,T,,M,,N,,K,N", "invalid", "VTG mode N"),
+    ("GPVTG,,T,,M,,N,,K,A", "invalid", "VTG empty"),
+    ("GNTHS,244.28,V", "invalid", "THS mode V"),
+    ("GNTHS,244.28,E", "invalid", "THS mode E"),
+    ("GNTHS,,A", "invalid", "THS empty"),
+    ("GPHDT,,T", "invalid", "HDT empty"),
+    ("GPHDT,361.0,T", "invalid", "HDT out of range"),
+    ("GPHDT,12.0,M", "rejected", "malformed"),
+    ("APHDM,,M", "invalid", "HDM empty"),
+    ("APHDM,218.6,M", "invalid", "HDM without variation"),
+    ("SDHDG,229.8,,,,", "invalid", "HDG without variation"),
+    ("HEROT,0.0,V", "invalid", "ROT status V"),
+    ("HEROT,,A", "invalid", "ROT empty"),
+    ("HEROT,abc,A", "rejected", "malformed"),
+    ("GPGSV,3,3,12,2,40,16,00,090,", "ignored", "GSV"),
+    ("GPGLC,1,2,3", "ignored", "unknown GLC"),
+    ("PFEC,GPatt,4.0,0.1,0.2", "ignored", "PFEC"),
+])
+def test_validity_flags_and_missing_fields(body, kind, reason):
+    out = one(nmea(body))
+    assert (out.kind, out.reason) == (kind, reason), out
+    if kind == "invalid":
+        assert out.position is out.heading is out.velocity is out.rate is None
+
+
+def test_accepted_values_and_units():
+    rmc = one(nmea("GPRMC,094737,A,5251.0093,N,00518.8170,E,5.6,230.5,200818,1.4,W,A"))
+    assert rmc.velocity.sog_mps == pytest.approx(5.6 * 1852 / 3600)
+    assert rmc.velocity.cog_rad == pytest.approx(math.radians(230.5)) and rmc.variation_deg == -1.4
+    stopped = one(nmea("GPRMC,094737,A,5251.0093,N,00518.8170,E,0.0,,200818,,,A"))
+    assert stopped.velocity.sog_mps == 0.0 and stopped.velocity.cog_rad is None
+    vtg = one("$GPVTG,3.0,T,,,0.50,N,,,D*16")                 # Saab: no letters on empty fields
+    assert vtg.velocity.sog_mps == pytest.approx(0.5 * KNOT_MPS) and vtg.velocity.cog_rad == pytest.approx(
+        math.radians(3.0))
+    kmh_only = one(nmea("GPVTG,90.0,T,,M,,N,18.52,K,A"))
+    assert kmh_only.velocity.sog_mps == pytest.approx(18.52 / 3.6)
+    old = one(nmea("GPVTG,45.0,40.0,6.0,11.1"))                # 4-field pre-2.3 form
+    assert old.velocity.sog_mps == pytest.approx(6.0 * KNOT_MPS) and old.velocity.cog_rad == pytest.approx(
+        math.radians(45.0))
+    rot = one(nmea("HEROT,-30.0,A"))                           # deg/min, negative = to port
+    assert rot.rate.yaw_rate_rad_s == pytest.approx(math.radians(-0.5))
+    ths = one("$GNTHS,244.28,A*11")
+    assert ths.heading.rank == 0 and math.degrees(ths.heading.heading_rad) == pytest.approx(244.28)
+    wrap = one(nmea("GPHDT,360.0,T"))
+    assert wrap.heading.heading_rad == 0.0
+    assert one("$HEHDT,4.0,T*2b").kind == "accepted"          # lower-case hex digits
+
+
+@pytest.mark.parametrize("body, variation, expected_deg, rank", [
+    ("SDHDG,229.8,,,1.3,E", None, 231.1, 1),            # B&G: variation, no deviation
+    ("HCHDG,10.0,2.0,W,3.0,W", None, 5.0, 1),           # 10 - 2 - 3
+    ("HCHDG,359.0,0.5,E,1.0,E", None, 0.5, 1),          # wraps past north
+    ("HCHDG,100.0,1.0,E,,", -4.0, 97.0, 2),             # variation from elsewhere
+    ("APHDM,218.634,M", 2.0, 220.634, 2),
+    ("APHDM,1.0,M", -3.0, 358.0, 2),
+])
+def test_magnetic_headings_become_true(body, variation, expected_deg, rank):
+    out = one(nmea(body), variation_deg=variation)
+    assert out.kind == "accepted" and out.heading.rank == rank
+    assert math.degrees(out.heading.heading_rad) == pytest.approx(expected_deg)
+
+
+def test_checksum_rules():
+    good = nmea("GPHDT,274.07,T")
+    assert one(good).kind == "accepted"
+    assert (one(good[:-2] + "00").kind, one(good[:-2] + "00").reason) == ("rejected", "checksum")
+    bare = "$GPHDT,274.07,T"
+    assert (one(bare).kind, one(bare).reason) == ("rejected", "no checksum")
+    assert one(bare, require_checksum=False).kind == "accepted"
+    assert one("$GPHDT,274.07,T*03").kind == "accepted" and one("$GPHDT,274.07,T*03  ").kind == "accepted"
+    assert one("$GPHDT,274.07,T*0").reason == "unparseable"       # truncated inside the checksum
+
+
+def test_missing_checksum_accepted_only_when_configured():
+    src = make(nmea_require_checksum=False)
+    src.feed(b"$GPHDT,274.07,T\r\n", 0.0)
+    assert src.stats.accepted == 1 and src.stats.missing_checksum_accepted == 1
+
+
+@pytest.mark.parametrize("line, pieces", [
+    ("$GPGSA,A,1,,,,,*1E$GPRMC,1,V*44", ["$GPGSA,A,1,,,,,*1E", "$GPRMC,1,V*44"]),
+    ("garbage$GPHDT,1,T*00", ["garbage", "$GPHDT,1,T*00"]),
+    ("\\s:GPS1,c:1577836800*5B\\$GPHDT,1,T*00", ["\\s:GPS1,c:1577836800*5B\\$GPHDT,1,T*00"]),
+    ("!AIVDO,1,1,,B,13`kv,0*5B$GPZDA", ["!AIVDO,1,1,,B,13`kv,0*5B", "$GPZDA"]),
+    ("   ", []),
+])
+def test_split_sentences(line, pieces):
+    assert split_sentences(line) == pieces
+
+
+def test_tag_block_is_stripped():
+    assert one("\\s:GPS1,c:1577836800*5B\\" + nmea("GPHDT,274.07,T")).kind == "accepted"
+
+
+# --- the source: freshness, priority, stamps ----------------------------------------------
+HDT = nmea("HEHDT,90.0,T")
+HDG = nmea("HCHDG,80.0,,,1.0,E")          # 81.0 true
+HDM = nmea("HCHDM,70.0,M")                # 70 + variation
+GGA = nmea("GPGGA,120000,5000.0000,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,")
+RMC = nmea("GPRMC,120000,A,5000.0000,N,00800.0000,W,10.0,45.0,010125,,,A")
+
+
+def test_navstate_needs_fresh_position_and_heading_with_receipt_stamps():
+    clock = ManualClock(10.0)
+    src = make(clock, nmea_position_max_age_s=3.0, nmea_heading_max_age_s=0.5, origin_lat_deg=50.0,
+               origin_lon_deg=-8.0)
+    assert src.latest(10.0) is None and src.status == "missing"
+    src.feed(lines(RMC))                                   # stamped with clock.now() = 10.0
+    assert src.latest(10.0) is None and src.why == "no valid heading yet"
+    clock.advance(0.2)
+    src.feed(lines(HDT))
+    nav = src.latest(clock.now())
+    assert nav is not None and src.status == "ok" and src.why == ""
+    assert nav.stamp_s == 10.0                             # the older of position (10.0) and heading (10.2)
+    assert (nav.north_m, nav.east_m) == pytest.approx((0.0, 0.0), abs=1e-6)
+    assert math.degrees(nav.heading_rad) == pytest.approx(90.0)
+    assert nav.sog_mps == pytest.approx(10.0 * KNOT_MPS) and math.degrees(nav.cog_rad) == pytest.approx(45.0)
+    assert nav.yaw_rate_rad_s is None
+    assert src.latest(clock.now()) is nav                  # nothing new: same object
+    # heading goes stale after 0.5 s: no NavState, the reason names it, counted once
+    assert src.latest(10.71) is None and src.status == "stale"
+    assert src.why.startswith("heading stale (0.5 s old")
+    assert src.latest(10.8) is None
+    assert (src.stats.heading_stale, src.stats.stale_events) == (1, 1)
+    # heading back, then position stale after 3 s
+    clock.advance(1.0)
+    src.feed(lines(HDT))
+    assert src.latest(11.2) is not None
+    clock.advance(2.0)
+    src.feed(lines(HDT))
+    assert src.latest(13.2) is None and src.why.startswith("position stale (3.2 s old")
+    assert (src.stats.position_stale, src.stats.stale_events) == (1, 2)
+
+
+def test_invalid_sentences_update_nothing_but_say_why():
+    clock = ManualClock(0.0)
+    src = make(clock, nmea_position_max_age_s=3.0)
+    src.feed(lines(GGA, HDT))
+    assert src.latest(0.0) is not None
+    clock.advance(1.0)
+    src.feed(lines(nmea("GPGGA,120001,5000.0000,N,00800.0000,W,0,08,1.0,0.0,M,0.0,M,,"), HDT))
+    assert src.latest(1.0) is not None                     # the fix of t=0 is still fresh
+    clock.advance(2.5)
+    src.feed(lines(nmea("GPRMC,120003,V,,,,,,,010125,,,N"), HDT))
+    assert src.latest(3.5) is None and src.status == "invalid"
+    assert src.why == "position invalid (RMC status V)" and src.stats.position_invalid == 1
+    assert src.stats.invalid_by == {"GGA quality 0": 1, "RMC status V": 1}
+    assert src.latest(10.0) is None and src.status == "stale"   # nothing at all for a while
+
+
+def test_velocity_and_rate_are_optional_with_their_own_ages():
+    clock = ManualClock(0.0)
+    src = make(clock, nmea_velocity_max_age_s=1.0, nmea_rate_max_age_s=1.0, nmea_position_max_age_s=5.0,
+               nmea_heading_max_age_s=5.0)
+    src.feed(lines(RMC, HDT, nmea("HEROT,6.0,A")))
+    nav = src.latest(0.0)
+    assert nav.sog_mps > 5.0 and nav.yaw_rate_rad_s == pytest.approx(math.radians(0.1))
+    clock.advance(2.0)
+    src.feed(lines(GGA, HDT))
+    nav = src.latest(2.0)
+    assert nav is not None and nav.sog_mps == 0.0 and nav.cog_rad == nav.heading_rad
+    assert nav.yaw_rate_rad_s is None
+
+
+def test_heading_priority_and_failover():
+    clock = ManualClock(0.0)
+    src = make(clock, nmea_heading_max_age_s=0.5, nmea_variation_deg=5.0)
+    src.feed(lines(GGA, HDM, HDG, HDT))
+    assert math.degrees(src.latest(0.0).heading_rad) == pytest.approx(90.0) and src.heading_source == "HEHDT"
+    src.feed(lines(HDM, HDG, nmea("GNTHS,45.0,V")))        # an invalid THS does not displace HDT
+    assert math.degrees(src.latest(0.0).heading_rad) == pytest.approx(90.0)
+    clock.advance(0.4)
+    src.feed(lines(GGA, HDM, HDG))
+    clock.advance(0.4)                                     # HDT now 0.8 s old: HDG takes over
+    src.feed(lines(GGA, HDM, HDG))
+    assert math.degrees(src.latest(clock.now()).heading_rad) == pytest.approx(81.0)
+    assert src.heading_source == "HCHDG"
+    clock.advance(0.4)
+    src.feed(lines(GGA, HDM))
+    clock.advance(0.4)                                     # only HDM left: magnetic + the variation
+    src.feed(lines(GGA, HDM))                              # HDG sent (1.0 E), preferred over configured 5.0
+    assert math.degrees(src.latest(clock.now()).heading_rad) == pytest.approx(71.0)
+    assert src.heading_source == "HCHDM"
+    src.feed(lines(HDT))                                   # the gyro is back: it wins again
+    assert math.degrees(src.latest(clock.now()).heading_rad) == pytest.approx(90.0)
+    assert src.stats.heading_source_changes == 3
+
+
+def test_received_variation_is_preferred_for_hdm():
+    src = make(nmea_variation_deg=5.0)
+    src.feed(lines(HDM), 0.0)
+    assert math.degrees(src.best_heading(0.0).heading_rad) == pytest.approx(75.0)
+    src.feed(lines(nmea("GPRMC,120000,A,5000.0000,N,00800.0000,W,1.0,45.0,010125,3.0,W,A"), HDM), 0.0)
+    assert src.variation_deg == -3.0
+    assert math.degrees(src.best_heading(0.0).heading_rad) == pytest.approx(67.0)
+
+
+def test_origin_is_the_first_fix_when_not_configured():
+    src = make()
+    assert src.frame is None
+    src.feed(lines(GGA, HDT), 0.0)
+    assert src.frame is not None and (src.frame.lat0_deg, src.frame.lon0_deg) == (50.0, -8.0)
+    src.feed(lines(nmea("GPGGA,120001,5000.0540,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,"), HDT), 0.0)
+    nav = src.latest(0.0)
+    assert nav.north_m == pytest.approx(100.1, abs=0.5) and abs(nav.east_m) < 0.01
+
+
+# --- bad input never raises and is counted ------------------------------------------------
+def test_garbage_binary_truncated_overlong_are_counted():
+    src = make()
+    src.feed(b"\x00\xff\xfe\x10binary noise\r\n", 0.0)
+    src.feed(b"hello world\r\n", 0.0)
+    src.feed(lines(HDT[:-3] + "*00"), 0.0)                   # wrong checksum
+    src.feed(b"$GPGGA,120000,50\r\n", 0.0)                   # truncated
+    src.feed(b"$" + b"A" * 300 + b"*00\r\n", 0.0)            # overlong sentence
+    src.feed(b"\x01" * 5000, 0.0)                            # noise without any newline...
+    src.feed(b"\x02" * 5000 + b"\n", 0.0)                    # ...ends here: one overlong line
+    src.feed(lines(HDT), 0.0)
+    assert src.stats.rejected_by == {"binary": 1, "no start": 1, "checksum": 1, "no checksum": 1, "too long": 2}
+    assert src.stats.accepted == 1 and src.best_heading(0.0) is not None
+
+
+def test_random_bytes_never_raise_and_counts_add_up():
+    rng = np.random.default_rng(42)
+    src = make()
+    good = lines(GGA, RMC, HDT, HDG, nmea("HEROT,1.0,A"), nmea("GNTHS,12.0,A"))
+    for _ in range(300):
+        src.feed(bytes(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8)), 0.0)
+        if rng.random() < 0.5:
+            src.feed(b"\n" + good, 0.0)
+    st = src.stats
+    assert st.received == st.accepted + st.invalid + st.ignored + st.rejected
+    assert st.accepted >= 6 * 100 and st.rejected > 100
+
+
+def test_a_sentence_split_at_every_position_is_reassembled():
+    data = lines(RMC, HDT)
+    for cut in range(1, len(data)):
+        src = make()
+        src.feed(data[:cut], 0.0)
+        src.feed(data[cut:], 0.0)
+        assert (src.stats.accepted, src.stats.rejected) == (2, 0), cut
+
+
+def test_line_assembler_is_bounded():
+    a = LineAssembler(16)
+    assert a.feed(b"abc") == [] and a.feed(b"def\nxy") == [b"abcdef"]
+    assert a.feed(b"z" * 20) == [] and a.overflows == 1      # dropped, not buffered
+    assert a.feed(b"zz\nok\n") == [b"ok"] and a.overflows == 1
+    assert a.feed(b"pending") == [] and a.reset() == b"pending"
+
+
+# --- configuration and the factory --------------------------------------------------------
+def test_yaml_keys_and_validation():
+    cfg = config_from_mapping({"nav": {"source": "nmea", "url": "/dev/ttyUSB1,38400",
+                                       "nmea_heading_max_age_s": 0.5, "nmea_variation_deg": -3.5}})
+    assert cfg.nav.nmea_heading_max_age_s == 0.5 and cfg.nav.nmea_variation_deg == -3.5
+    assert config_from_mapping({}).nav.source == "mavlink"           # old configs unchanged
+    for bad in ({"nmea_heading_max_age_s": 0.0}, {"nmea_variation_deg": 200.0}, {"nmea_baud": 0},
+                {"nmea_max_line_chars": 40}):
+        with pytest.raises(ConfigError):
+            NavConfig(source="nmea", **bad)
+    with pytest.raises(ConfigError, match="nmea_headng"):
+        config_from_mapping({"nav": {"nmea_headng_max_age_s": 1.0}})
+
+
+@pytest.mark.parametrize("url", ["udpin:nohostport", "udpin:127.0.0.1:99999", "tcp:host:port",
+                                 "udpout:127.0.0.1:10110", "nosuchscheme://x", "/dev/ttyUSB0,fast"])
+def test_bad_urls_are_config_errors(url):
+    with pytest.raises(ConfigError):
+        NmeaNavSource(NavConfig(source="nmea", url=url), ManualClock())
+
+
+def test_factory_builds_nmea_and_refuses_sim_clock():
+    cfg = config_from_mapping({"nav": {"source": "nmea", "url": "loop://", "clock": "monotonic"}})
+    src = nav_factories()["nmea"](cfg, ManualClock(), None)
+    assert isinstance(src, NmeaNavSource)
+    src.close()
+    src.close()                                            # idempotent
+    src.service()                                          # after close: nothing, no raise
+    with pytest.raises(ConfigError, match="clock: sim"):
+        nav_factories()["nmea"](cfg, SimFollowerClock(), SimFollowerClock().observe)
+
+
+# --- transports (real loopback sockets / pyserial loop://) ---------------------------------
+def poll(src: NmeaNavSource, cond, timeout_s: float = 3.0) -> bool:
+    """Service until cond() (socket delivery is asynchronous); no fixed sleeps."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        src.service()
+        if cond():
+            return True
+    return False
+
+
+def test_udp_datagrams_with_split_and_multiple_sentences():
+    clock = ManualClock(0.0)
+    src = NmeaNavSource(NavConfig(source="nmea", url="udpin:127.0.0.1:0"), clock)
+    assert isinstance(src.transport, UdpTransport)
+    port = src.transport.address[1]
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        data = lines(GGA, HDT)
+        tx.sendto(data[:25], ("127.0.0.1", port))           # GGA split across two datagrams
+        tx.sendto(data[25:], ("127.0.0.1", port))
+        tx.sendto(b"\xff\xfe garbage\n", ("127.0.0.1", port))
+        assert poll(src, lambda: src.stats.received == 3)
+        assert (src.stats.accepted, src.stats.rejected) == (2, 1)
+        assert src.latest(0.0) is not None
+    finally:
+        tx.close()
+        src.close()
+
+
+def test_tcp_client_reassembles_and_reconnects():
+    clock = ManualClock(0.0)
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    server.settimeout(3.0)
+    port = server.getsockname()[1]
+    src = NmeaNavSource(NavConfig(source="nmea", url=f"tcp:127.0.0.1:{port}", nmea_reconnect_s=1.0), clock)
+    assert isinstance(src.transport, TcpTransport)
+    try:
+        src.service()                                      # starts the non-blocking connect
+        conn, _ = server.accept()
+        data = lines(RMC, HDT)
+        conn.sendall(data[:30])
+        assert poll(src, lambda: src.transport._connecting_since is None)
+        conn.sendall(data[30:] + b"$GPHDT,12")              # a partial line, then the peer goes away
+        assert poll(src, lambda: src.stats.accepted == 2)
+        conn.close()
+        assert poll(src, lambda: src.transport.failures == 1)
+        assert src.stats.bad_data == 1
+        clock.advance(1.5)                                 # reconnect after nmea_reconnect_s
+        src.service()
+        conn2, _ = server.accept()
+        conn2.sendall(lines(HDT))
+        assert poll(src, lambda: src.stats.accepted == 3)
+        assert src.stats.reconnects == 1 and src.stats.rejected_by == {"truncated": 1}
+        conn2.close()
+    finally:
+        src.close()
+        server.close()
+
+
+def test_serial_loop_url_and_missing_device():
+    clock = ManualClock(0.0)
+    src = NmeaNavSource(NavConfig(source="nmea", url="loop://", nmea_baud=38400), clock)
+    try:
+        assert src.transport.port.baudrate == 38400
+        data = lines(GGA, HDT)
+        src.transport.port.write(data[:10])
+        src.service()
+        src.transport.port.write(data[10:])
+        src.service()
+        assert src.stats.accepted == 2 and src.latest(0.0) is not None
+    finally:
+        src.close()
+    # a device that is not there (yet) is retried, counted, never raised
+    gone = NmeaNavSource(NavConfig(source="nmea", url="/dev/does-not-exist-nmea,4800", nmea_reconnect_s=1.0),
+                         clock)
+    gone.service()
+    assert gone.stats.bad_data == 1 and gone.latest(0.0) is None
+    clock.advance(1.5)
+    gone.service()
+    assert gone.stats.bad_data == 2
+    gone.close()
