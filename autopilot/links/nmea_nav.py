@@ -720,6 +720,7 @@ class NmeaNavSource:
         self._last_heading_source = ""
         self._last_bad_log_s = -math.inf
         self._last_state_log_s = {"position": -math.inf, "heading": -math.inf}
+        self._unlogged = {"position": 0, "heading": 0}     # transitions not logged (flapping)
         self._read_errors = 0
         self._logged_rejected = 0
         self.status = "missing"                 # ok / missing / stale / invalid (the worse of the two)
@@ -893,7 +894,7 @@ class NmeaNavSource:
                         yaw_rate_rad_s=rate.yaw_rate_rad_s if rate is not None else None)
 
     def _track_states(self, judged: dict[str, _Judgement], now_s: float) -> None:
-        """Count transitions into stale/invalid; log them (at most one line per 5 s per quantity)."""
+        """Count transitions into stale/invalid and log them (a flapping input: one line per second)."""
         st = self.stats
         for quantity, j in judged.items():
             if j.state == self._states[quantity]:
@@ -902,10 +903,14 @@ class NmeaNavSource:
             if j.state in ("stale", "invalid"):
                 name = f"{quantity}_{j.state}"
                 setattr(st, name, getattr(st, name) + 1)
-            if now_s - self._last_state_log_s[quantity] >= 5.0:
-                self._last_state_log_s[quantity] = now_s
-                log.log(logging.INFO if j.state == "ok" else logging.WARNING, "nmea: %s",
-                        j.why or f"{quantity} ok")
+            if now_s - self._last_state_log_s[quantity] < 1.0:
+                self._unlogged[quantity] += 1
+                continue
+            self._last_state_log_s[quantity] = now_s
+            skipped = self._unlogged[quantity]
+            self._unlogged[quantity] = 0
+            log.log(logging.INFO if j.state == "ok" else logging.WARNING, "nmea: %s%s",
+                    j.why or f"{quantity} ok", f" ({skipped} changes not logged)" if skipped else "")
 
     def stats_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self.stats)
