@@ -390,7 +390,7 @@ def parse_sentence(text: str, stamp_s: float, *, require_checksum: bool = True,
         return Outcome("rejected", "checksum" if "*" in text else "no checksum")
     except pynmea2.SentenceTypeError:                         # checksum was right: unknown type
         return Outcome("ignored", f"unknown {text[3:6]}")
-    except ValueError:                                        # ParseError and friends
+    except Exception:   # noqa: BLE001  ParseError, and IndexError from short $PASH/$PASHR (counted)
         return Outcome("rejected", "unparseable")
     if isinstance(msg, pynmea2.ProprietarySentence):
         return Outcome("ignored", f"P{msg.manufacturer}")
@@ -404,7 +404,8 @@ def parse_sentence(text: str, stamp_s: float, *, require_checksum: bool = True,
         return handler(msg, stamp_s, name, variation_deg)
     except _Invalid as inv:
         return Outcome("invalid", inv.reason, name, inv.quantity)
-    except (ValueError, TypeError, ArithmeticError):          # malformed field, right checksum
+    except Exception as err:   # noqa: BLE001  malformed field with a right checksum (counted)
+        log.debug("nmea %s malformed: %s", name, err)
         return Outcome("rejected", "malformed", name)
 
 

@@ -347,6 +347,8 @@ def test_checksum_rules():
     assert one(bare, require_checksum=False).kind == "accepted"
     assert one("$GPHDT,274.07,T*03").kind == "accepted" and one("$GPHDT,274.07,T*03  ").kind == "accepted"
     assert one("$GPHDT,274.07,T*0").reason == "unparseable"       # truncated inside the checksum
+    # pynmea2 raises IndexError (not a ParseError) on these short proprietary sentences
+    assert one(nmea("PASH")).reason == "unparseable" and one(nmea("PASHR")).reason == "unparseable"
 
 
 def test_missing_checksum_accepted_only_when_configured():
@@ -509,6 +511,40 @@ def test_random_bytes_never_raise_and_counts_add_up():
     st = src.stats
     assert st.received == st.accepted + st.invalid + st.ignored + st.rejected
     assert st.accepted >= 6 * 100 and st.rejected > 100
+
+
+def test_mutated_fields_with_valid_checksums_never_raise():
+    """Fields cut, emptied, doubled or replaced, checksum recomputed: reaches every handler."""
+    rng = np.random.default_rng(3)
+    bodies = [s[1:-3] for s in (GGA, RMC, HDT, HDG, HDM, nmea("HEROT,1.0,A"), nmea("GNTHS,12.0,A"),
+                                nmea("GPGLL,5012.790800,N,00806.879600,W,130711,A,D"),
+                                nmea("GPVTG,3.0,T,,,0.50,N,,,D"))]
+    junk = ["", "X", "-1", "nan", "inf", "999999", "1e400", "0", "N", "A", ".", "12.3.4", "60.0", "-0"]
+    src = make(nmea_variation_deg=1.0)
+    kinds = set()
+    for _ in range(3000):
+        fields = bodies[int(rng.integers(len(bodies)))].split(",")
+        for _ in range(int(rng.integers(1, 4))):
+            if len(fields) < 2:
+                break
+            i = int(rng.integers(1, len(fields)))             # field 0 is the address
+            op = rng.integers(4)
+            if op == 0:
+                fields[i] = junk[int(rng.integers(len(junk)))]
+            elif op == 1:
+                del fields[i]
+            elif op == 2:
+                fields.insert(i, junk[int(rng.integers(len(junk)))])
+            else:
+                fields = fields[:i]
+        out = parse_sentence(nmea(",".join(fields) or "GPXXX"), 0.0, variation_deg=1.0)
+        kinds.add(out.kind)
+        src.feed(lines(nmea(",".join(fields) or "GPXXX")), 0.0)
+        src.latest(0.0)
+    assert kinds == {"accepted", "invalid", "rejected"}
+    st = src.stats
+    assert st.received == 3000 == st.accepted + st.invalid + st.ignored + st.rejected
+    assert st.rejected_by.get("malformed", 0) > 100 and st.accepted > 100 and st.invalid > 100
 
 
 def test_a_sentence_split_at_every_position_is_reassembled():
