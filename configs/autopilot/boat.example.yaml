@@ -1,7 +1,7 @@
 # A boat: companion computer (Raspberry Pi class) with a telemetry radio, a GCS over
 # Wi-Fi/Ethernet, position from a MAVLink navigation source on a serial port, and the
 # rudder servo on can0. Copy, adapt, and run:  autopilot --config /etc/autopilot/boat.yaml
-# (NMEA GPS input arrives with the next issue: nav.source: nmea.)
+# For a GPS compass / GNSS receiver speaking NMEA 0183, use the nmea nav section below instead.
 mavlink:
   sysid: 1
   links:
@@ -15,6 +15,18 @@ nav:
   clock: monotonic                    # the boat's own clock
   stale_after_s: 1.0
   source_sysid: 250
+# NMEA 0183 instead (docs/nmea.md): a satellite compass on a USB-RS422 adapter. Replace the
+# nav section above with this one. Heading: THS/HDT > HDG > HDM (+ variation); position: GGA/RMC/GLL.
+# nav:
+#   source: nmea
+#   url: /dev/serial/by-id/usb-FTDI_USB-RS422-if00-port0,38400   # DEVICE,BAUD (4800 for old gear)
+#   # url: udpin:0.0.0.0:10110      # a multiplexer broadcasting NMEA over UDP
+#   # url: tcp:192.168.1.20:10110   # a multiplexer/GPS server over TCP (we connect, and reconnect)
+#   clock: monotonic                 # required with nmea
+#   nmea_position_max_age_s: 3.0     # no valid fix this long: no position
+#   nmea_heading_max_age_s: 0.5      # a 10 Hz compass; 1.5 for a 1 Hz gyro
+#   nmea_require_checksum: true
+#   nmea_variation_deg: null         # E positive; only for HDM/HDG when no RMC/HDG variation arrives
 can:
   interface: socketcan
   channel: can0

@@ -681,3 +681,18 @@ def test_serial_loop_url_and_missing_device():
     gone.service()
     assert gone.stats.bad_data == 2
     gone.close()
+
+
+def test_boat_example_nmea_section_is_a_valid_config():
+    """configs/autopilot/boat.example.yaml carries the NMEA nav section commented out: it must load."""
+    import re
+
+    import yaml
+    text = (REPO / "configs" / "autopilot" / "boat.example.yaml").read_text()
+    block = re.search(r"^# nav:\n((?:#   .*\n)+)", text, re.M)
+    assert block is not None
+    nav = yaml.safe_load("nav:\n" + "".join(ln[1:] + "\n" for ln in block.group(1).splitlines()))["nav"]
+    data = yaml.safe_load(text)
+    data["nav"] = nav
+    cfg = config_from_mapping(data, "boat.example.yaml")
+    assert cfg.nav.source == "nmea" and cfg.nav.url.endswith(",38400") and cfg.nav.nmea_heading_max_age_s == 0.5
