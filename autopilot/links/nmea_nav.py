@@ -875,10 +875,14 @@ class NmeaNavSource:
                 log.info("nmea heading source: %s -> %s", self._last_heading_source, hdg.sentence)
             self._last_heading_source = hdg.sentence
         self.heading_source = hdg.sentence
-        vel = self._vel if self._vel is not None and now_s - self._vel.stamp_s <= cfg.nmea_velocity_max_age_s else None
-        rate = self._rate if self._rate is not None and now_s - self._rate.stamp_s <= cfg.nmea_rate_max_age_s else None
+        vel, rate = self._vel, self._rate
+        if vel is not None and now_s - vel.stamp_s > cfg.nmea_velocity_max_age_s:
+            vel = None
+        if rate is not None and now_s - rate.stamp_s > cfg.nmea_rate_max_age_s:
+            rate = None
         key = (self._pos, hdg, vel, rate)
-        if self._cache is not None and all(a is b for a, b in zip(key, self._cache_key)):
+        if self._cache is not None and len(self._cache_key) == 4 and all(
+                a is b for a, b in zip(key, self._cache_key)):
             return self._cache
         self._cache_key, self._cache = key, self._combine(self._pos, hdg, vel, rate)
         return self._cache

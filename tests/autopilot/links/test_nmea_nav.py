@@ -3,6 +3,7 @@ input, reassembly, and the UDP/TCP/serial transports (docs/nmea.md)."""
 from __future__ import annotations
 
 import math
+import re
 import socket
 import time
 from pathlib import Path
@@ -10,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pynmea2
 import pytest
+import yaml
 
 from autopilot.app import nav_factories
 from autopilot.clock import ManualClock, SimFollowerClock
@@ -685,9 +687,6 @@ def test_serial_loop_url_and_missing_device():
 
 def test_boat_example_nmea_section_is_a_valid_config():
     """configs/autopilot/boat.example.yaml carries the NMEA nav section commented out: it must load."""
-    import re
-
-    import yaml
     text = (REPO / "configs" / "autopilot" / "boat.example.yaml").read_text()
     block = re.search(r"^# nav:\n((?:#   .*\n)+)", text, re.M)
     assert block is not None
