@@ -548,8 +548,14 @@ class MavlinkVehicle:
             health |= motors
         bad = sum(link.stats.bad_data for link in self.links)
         errs = sum(link.stats.handler_errors for link in self.links)
+        # errors_count3/4: the position input's bad input and its valid -> stale transitions
+        # (NavStats of the MAVLink or NMEA source), so a bad nav link shows as a number.
+        nav_stats = getattr(self.nav, "stats", None)
+        nav_bad = nav_stats.rejected + nav_stats.bad_data if nav_stats is not None else 0
+        nav_stale = nav_stats.stale_events if nav_stats is not None else 0
         return self._mav.sys_status_encode(present, enabled, health, 0, 65535, -1, -1, 0, 0,
-                                           min(bad, 65535), min(errs, 65535), 0, 0)
+                                           min(bad, 65535), min(errs, 65535),
+                                           min(nav_bad, 65535), min(nav_stale, 65535))
 
     def _home_position(self) -> list[Any]:
         home = self.mission.home

@@ -441,6 +441,17 @@ def test_telemetry_content(bench):
     assert sys_status.onboard_control_sensors_health == 0x20 | 0x1000 | 0x4000 | 0x8000
 
 
+def test_sys_status_carries_the_nav_input_counters(bench):
+    """errors_count3 = nav rejected + bad_data, errors_count4 = nav stale events."""
+    from autopilot.links.mavlink_nav import NavStats
+
+    bench.service()
+    bench.nav.stats = NavStats(rejected=7, bad_data=2, stale_events=3)
+    bench.gcs.command_long_send(1, 1, 512, 0, M.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0)
+    (st,) = of_type(bench.service(), "SYS_STATUS")
+    assert (st.errors_count3, st.errors_count4) == (9, 3)
+
+
 def test_time_boot_ms_follows_the_control_clock(bench):
     bench.service()
     bench.control_clock.advance(123.5)
