@@ -28,7 +28,7 @@ from typing import Any, Callable
 
 from autopilot.clock import Clock, MonotonicClock, SimFollowerClock
 from autopilot.config import AutopilotConfig, config_from_mapping
-from autopilot.configio import ConfigError, load_yaml, parse_set_value, replace_dotted
+from autopilot.configio import ConfigError, load_yaml, parse_sets, replace_dotted
 from autopilot.control.path_controller import PathController
 from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
@@ -246,11 +246,8 @@ class Autopilot:
 def build_config(path: str, overrides: list[str]) -> AutopilotConfig:
     """Load the YAML and apply `--set a.b.c=value` overrides."""
     data = load_yaml(path)
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        data = replace_dotted(data, key.strip(), parse_set_value(text))
+    for key, value in parse_sets(overrides):
+        data = replace_dotted(data, key, value)
     return config_from_mapping(data, path)
 
 

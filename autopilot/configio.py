@@ -171,3 +171,18 @@ def parse_set_value(text: str) -> Any:
         return yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"--set value {text!r}: {err}") from err
+
+
+def parse_sets(items: list[str] | None) -> list[tuple[str, Any]]:
+    """Parse `--set dotted.key=value` strings into (key, value) pairs, values as YAML.
+
+    Raises:
+        ConfigError: an item without `=`, or a value that is not valid YAML.
+    """
+    out = []
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item!r}: expected dotted.key=value")
+        out.append((key.strip(), parse_set_value(text)))
+    return out

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from autopilot.configio import ConfigError, replace_dotted
+from autopilot.configio import ConfigError, parse_sets
 
 COMPARE_COLUMNS = ("max_overshoot_m", "xte_rms_m", "xte_max_m", "rudder_saturated_fraction",
                    "rudder_rms_deg", "teef", "teer", "waypoints_reached", "wall_time_s")
@@ -29,7 +29,6 @@ def _fmt(v: Any) -> str:
 
 def parse_variant(text: str) -> tuple[str, list[tuple[str, Any]]]:
     """NAME:key=value[,key=value] -> (NAME, [(key, value)])."""
-    from hil.scenario import parse_sets
 
     if ":" not in text:
         return text, []
@@ -41,7 +40,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hil.lockstep import run_lockstep
     from hil.metrics import score
     from hil.report import write_run
-    from hil.scenario import load_scenario, parse_sets
+    from hil.scenario import load_scenario
     from hil.sitl import DEFAULT_SPEED, SitlError, run_sitl
 
     scenario = load_scenario(args.scenario, parse_sets(args.set))
@@ -71,7 +70,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from hil.lockstep import run_lockstep
     from hil.metrics import score
     from hil.report import plot_compare, write_run
-    from hil.scenario import load_scenario, parse_sets
+    from hil.scenario import load_scenario
 
     base_sets = parse_sets(args.set)
     runs, table = [], []

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from autopilot.configio import ConfigError, from_mapping, load_yaml, parse_set_value, replace_dotted
+from autopilot.configio import ConfigError, from_mapping, load_yaml, replace_dotted
 # The simulator owns its sections; both runners read them through the same classes.
 from sim_bridge.scenario import GeoOrigin, InitialState, SensorNoise  # noqa: F401
 
@@ -56,17 +56,6 @@ class Scenario:
     @property
     def heading0_rad(self) -> float:
         return math.radians(self.initial.heading_deg)
-
-
-def parse_sets(sets: list[str] | None) -> list[tuple[str, Any]]:
-    """Parse `key=value` strings (values as YAML)."""
-    out = []
-    for item in sets or []:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected dotted.key=value")
-        key, value = item.split("=", 1)
-        out.append((key.strip(), parse_set_value(value)))
-    return out
 
 
 def load_scenario(path: str | Path, sets: list[tuple[str, Any]] | None = None) -> Scenario:

@@ -51,7 +51,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from autopilot.clock import Clock, MonotonicClock
-from autopilot.configio import ConfigError, parse_set_value
+from autopilot.configio import ConfigError, parse_sets
 from autopilot.dronecan_wire import CanBusError, open_can_bus
 from autopilot.geo import LocalFrame
 from autopilot.types import NavState
@@ -326,16 +326,6 @@ def register_sitl(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _parse_sets(items: list[str]) -> list[tuple[str, Any]]:
-    out = []
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ConfigError(f"--set {item!r}: expected dotted.key=value")
-        out.append((key.strip(), parse_set_value(text)))
-    return out
-
-
 def run_sitl_process(args: argparse.Namespace) -> int:
     """The process: set up, run until a signal or the end time, print counters."""
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
@@ -351,7 +341,7 @@ def run_sitl_process(args: argparse.Namespace) -> int:
     try:
         if not args.speed > 0.0:
             raise ConfigError(f"--speed {args.speed}: expected > 0")
-        sc = load_sim_scenario(args.scenario, _parse_sets(args.set))
+        sc = load_sim_scenario(args.scenario, parse_sets(args.set))
         limits = load_vessel(sc.vessel_path).servo
         node_cfg = CanServoNodeConfig(node_id=args.node_id,
                                       autopilot_node_id=args.autopilot_node_id or None,
