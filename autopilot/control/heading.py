@@ -85,12 +85,14 @@ class AdrcHeadingController:
         self._psi_d_prev = None
 
     def update(self, psi_d_rad: float, heading_meas_rad: float, rudder_applied_rad: float,
-               dt: float) -> HeadingOutput:
+               dt: float, yaw_rate_meas_rad_s: float | None = None) -> HeadingOutput:
         """One control step (Eq. 13/14, 23, 24).
 
         Args:
             psi_d_rad: desired heading. heading_meas_rad: measured heading.
             rudder_applied_rad: the servo's actual angle (feedback). dt: sample time [s].
+            yaw_rate_meas_rad_s: unused: the observer estimates the yaw rate from the
+                heading (same signature as the PID law, which uses a measured rate).
         """
         p = self.params
         est = self.observer.update(heading_meas_rad, rudder_applied_rad, dt)

@@ -140,11 +140,7 @@ class PathController:
 
     def _heading_step(self, psi_d: float, nav: NavState, rudder_applied_rad: float,
                       dt: float) -> HeadingOutput:
-        if isinstance(self.heading, PidHeadingController):
-            out = self.heading.update(psi_d, nav.heading_rad, rudder_applied_rad, dt,
-                                      nav.yaw_rate_rad_s)
-        else:
-            out = self.heading.update(psi_d, nav.heading_rad, rudder_applied_rad, dt)
+        out = self.heading.update(psi_d, nav.heading_rad, rudder_applied_rad, dt, nav.yaw_rate_rad_s)
         self._last_heading = out
         return out
 

@@ -21,10 +21,7 @@ def run_heading(ctl, psi_d_deg, duration_s, noise_deg=0.0, f_dist=0.0, seed=3, d
     cmds, psis, deltas = [], [], []
     for _ in range(int(duration_s / dt)):
         meas = psi + math.radians(rng.normal(0.0, noise_deg)) if noise_deg else psi
-        if isinstance(ctl, PidHeadingController):
-            out = ctl.update(math.radians(psi_d_deg), meas, delta, dt, r)
-        else:
-            out = ctl.update(math.radians(psi_d_deg), meas, delta, dt)
+        out = ctl.update(math.radians(psi_d_deg), meas, delta, dt, r)
         cmds.append(out.rudder_cmd_rad)
         delta = rate_limited_step(delta, out.rudder_cmd_rad, LIM.angle_max_rad, LIM.rate_max_rad_s, dt)
         deltas.append(delta)
