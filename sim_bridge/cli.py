@@ -54,14 +54,19 @@ def _plot(path: str, rec: Record, length_m: float, title: str, with_heading: boo
     plt.close(fig)
 
 
+def _emit(args: argparse.Namespace, title: str, out: dict) -> None:
+    """One JSON object with --json, else a short table under title."""
+    if args.json:
+        print(json.dumps(out))
+    else:
+        _print_table(title, out)
+
+
 def _cmd_turning(args: argparse.Namespace) -> int:
     params = load_vessel(args.vessel)
     res = turning_circle(params, args.rudder_deg, args.side, dt_s=args.dt_s)
     out = {"vessel": params.name, **res.summary()}
-    if args.json:
-        print(json.dumps(out))
-    else:
-        _print_table(f"turning circle, {params.name}, {args.rudder_deg} deg {args.side}", out)
+    _emit(args, f"turning circle, {params.name}, {args.rudder_deg} deg {args.side}", out)
     if args.plot:
         _plot(args.plot, res.record, params.principal.length_m,
               f"{params.name} {args.rudder_deg} deg turn ({args.side})", False)
@@ -72,10 +77,7 @@ def _cmd_zigzag(args: argparse.Namespace) -> int:
     params = load_vessel(args.vessel)
     res = zigzag(params, args.angle_deg, args.side, dt_s=args.dt_s, executions=args.executions)
     out = {"vessel": params.name, **res.summary()}
-    if args.json:
-        print(json.dumps(out))
-    else:
-        _print_table(f"zigzag {args.angle_deg}/{args.angle_deg}, {params.name}, {args.side} first", out)
+    _emit(args, f"zigzag {args.angle_deg}/{args.angle_deg}, {params.name}, {args.side} first", out)
     if args.plot:
         _plot(args.plot, res.record, params.principal.length_m,
               f"{params.name} {args.angle_deg}/{args.angle_deg} zigzag", True)
@@ -86,10 +88,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     params = load_vessel(args.vessel)
     fit = identify_nomoto(params, args.angle_deg, dt_s=args.dt_s, window_s=args.window_s)
     out = {"vessel": params.name, **fit.summary()}
-    if args.json:
-        print(json.dumps(out))
-    else:
-        _print_table(f"Nomoto K-T from a {args.angle_deg}/{args.angle_deg} zigzag, {params.name}", out)
+    _emit(args, f"Nomoto K-T from a {args.angle_deg}/{args.angle_deg} zigzag, {params.name}", out)
     return 0
 
 

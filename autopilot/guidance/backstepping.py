@@ -6,7 +6,7 @@ named by role (the paper's c1 and c0, whose names it swaps between Eq. 6 and Eq.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from autopilot.guidance.params import GuidanceParams
 from autopilot.guidance.path import Path
@@ -108,11 +108,7 @@ class BacksteppingGuidance:
         leg = path.leg_to(active_index)
         _, y_e = leg.errors(state.north_m, state.east_m)
         if p.prediction_steps > 0:
-            pred_in = PredictionInput(state.north_m, state.east_m, state.heading_rad,
-                                      state.yaw_rate_rad_s, state.speed_mps, beta,
-                                      state.rudder_rad, state.f_hat_rad_s2,
-                                      state.b0_per_s2, state.time_constant_s)
-            pred = predict_errors(pred_in, path, active_index, p.prediction_steps,
+            pred = predict_errors(replace(state, sideslip_rad=beta), path, active_index, p.prediction_steps,
                                   p.prediction_step_s, p.switching)
             if p.prediction_mode == "leg_aware":
                 chi, y_big = combine_leg_aware(y_e, active_index, pred.legs, pred.errors_m, path, p)
