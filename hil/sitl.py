@@ -53,17 +53,16 @@ from typing import Any
 import numpy as np
 import yaml
 
-os.environ.setdefault("MAVLINK20", "1")   # pymavlink chooses its wire version from this at import
-from pymavlink import mavutil  # noqa: E402
+from autopilot.mavlink_wire import mavutil
 
-from autopilot.configio import ConfigError, load_yaml  # noqa: E402
-from autopilot.control.path_controller import ControllerConfig, controller_config  # noqa: E402
-from autopilot.control.presets import deep_merge  # noqa: E402
-from autopilot.geo import LocalFrame  # noqa: E402
-from autopilot.units import wrap_pi  # noqa: E402
-from hil.lockstep import TRACK_COLUMNS, RunResult  # noqa: E402
-from hil.scenario import Scenario  # noqa: E402
-from sim_bridge.vessel import load_vessel  # noqa: E402
+from autopilot.configio import ConfigError, load_yaml
+from autopilot.control.path_controller import ControllerConfig, controller_config
+from autopilot.control.presets import deep_merge
+from autopilot.geo import LocalFrame
+from autopilot.units import wrap_pi
+from hil.lockstep import TRACK_COLUMNS, RunResult
+from hil.scenario import Scenario
+from sim_bridge.vessel import load_vessel
 
 log = logging.getLogger(__name__)
 

@@ -14,14 +14,12 @@ yawspeed are float32.
 from __future__ import annotations
 
 import math
-import os
 
-os.environ.setdefault("MAVLINK20", "1")   # pymavlink chooses its wire version from this at import
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+from autopilot.mavlink_wire import dialect as mavlink2
 
-from autopilot.geo import LocalFrame  # noqa: E402
-from autopilot.types import NavState  # noqa: E402
-from autopilot.units import wrap_2pi, wrap_pi  # noqa: E402
+from autopilot.geo import LocalFrame
+from autopilot.types import NavState
+from autopilot.units import wrap_2pi, wrap_pi
 
 NAV_SYSID = 250          # the simulator's system id (docs/mavlink.md convention)
 NAV_COMPID = 220         # MAV_COMP_ID_GPS: it plays the navigation sensor

@@ -19,16 +19,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil, mavwp  # noqa: E402
+from pymavlink import mavwp
+from autopilot.mavlink_wire import mavutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from autopilot.mission import FRAME_GLOBAL, GLOBAL_FRAMES, MissionItem  # noqa: E402
+from autopilot.mission import FRAME_GLOBAL, GLOBAL_FRAMES, MissionItem
 
 
 class MissionFileError(Exception):

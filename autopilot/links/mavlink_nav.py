@@ -22,17 +22,15 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from dataclasses import dataclass
 from typing import Any, Callable, Literal, Protocol
 
-os.environ.setdefault("MAVLINK20", "1")   # pymavlink chooses its wire version from this at import
-from pymavlink import mavutil  # noqa: E402
+from autopilot.mavlink_wire import mavutil
 
-from autopilot.clock import Clock  # noqa: E402
-from autopilot.configio import ConfigError  # noqa: E402
-from autopilot.geo import LocalFrame, valid_lat_lon  # noqa: E402
-from autopilot.types import NavState  # noqa: E402
+from autopilot.clock import Clock
+from autopilot.configio import ConfigError
+from autopilot.geo import LocalFrame, valid_lat_lon
+from autopilot.types import NavState
 
 log = logging.getLogger(__name__)
 

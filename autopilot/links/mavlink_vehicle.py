@@ -18,30 +18,28 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import struct
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
-os.environ.setdefault("MAVLINK20", "1")   # pymavlink chooses its wire version from this at import
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+from autopilot.mavlink_wire import mavutil
+from autopilot.mavlink_wire import dialect as mavlink2
 
-from autopilot.clock import Clock  # noqa: E402
-from autopilot.configio import ConfigError  # noqa: E402
-from autopilot.geo import LocalFrame, valid_lat_lon  # noqa: E402
-from autopilot.mission import (GLOBAL_FRAMES, MISSION_ACCEPTED, MISSION_DENIED,  # noqa: E402
+from autopilot.clock import Clock
+from autopilot.configio import ConfigError
+from autopilot.geo import LocalFrame, valid_lat_lon
+from autopilot.mission import (GLOBAL_FRAMES, MISSION_ACCEPTED, MISSION_DENIED,
                                MISSION_ERROR, MISSION_INVALID_SEQUENCE, MISSION_NO_SPACE,
                                MISSION_UNSUPPORTED, MissionItem, MissionStore, MissionUpload,
                                UploadStep, validate_item)
-from autopilot.modes.base import (AUTO, GUIDED, HOLD, MANUAL, RTL, SEV_ERROR, SEV_INFO,  # noqa: E402
+from autopilot.modes.base import (AUTO, GUIDED, HOLD, MANUAL, RTL, SEV_ERROR, SEV_INFO,
                                   SEV_WARNING, ManualInput, ModeContext)
-from autopilot.modes.manager import ModeManager  # noqa: E402
-from autopilot.params import PARAM_TYPE_REAL32, ParamStore  # noqa: E402
-from autopilot.types import NavState  # noqa: E402
-from autopilot.units import wrap_2pi, wrap_pi  # noqa: E402
+from autopilot.modes.manager import ModeManager
+from autopilot.params import PARAM_TYPE_REAL32, ParamStore
+from autopilot.types import NavState
+from autopilot.units import wrap_2pi, wrap_pi
 
 log = logging.getLogger(__name__)
 M = mavlink2

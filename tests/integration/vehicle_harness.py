@@ -23,8 +23,7 @@ from pathlib import Path
 
 import yaml
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from autopilot.mavlink_wire import mavutil
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (59.9000000, 10.7000000)

@@ -2,16 +2,14 @@
 from __future__ import annotations
 
 import math
-import os
 
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
+from autopilot.mavlink_wire import dialect as M
 
-from autopilot.clock import ManualClock, SimFollowerClock  # noqa: E402
-from autopilot.geo import LocalFrame  # noqa: E402
-from autopilot.links.mavlink_nav import MavlinkNavSource, NavConfig  # noqa: E402
+from autopilot.clock import ManualClock, SimFollowerClock
+from autopilot.geo import LocalFrame
+from autopilot.links.mavlink_nav import MavlinkNavSource, NavConfig
 
 
 class FakeConn:

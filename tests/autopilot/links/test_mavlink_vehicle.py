@@ -8,31 +8,29 @@ through the vehicle's own connection factory.
 from __future__ import annotations
 
 import math
-import os
 import socket
 from collections import deque
 from dataclasses import dataclass
 
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
+from autopilot.mavlink_wire import mavutil
+from autopilot.mavlink_wire import dialect as M
 
-from autopilot.clock import ManualClock  # noqa: E402
-from autopilot.config import AutopilotConfig  # noqa: E402
-from autopilot.control.path_controller import PathController, controller_config  # noqa: E402
-from autopilot.geo import LocalFrame  # noqa: E402
-from autopilot.links.mavlink_vehicle import (CAPABILITIES, DEFAULT_RATES_HZ, MavlinkConfig,  # noqa: E402
+from autopilot.clock import ManualClock
+from autopilot.config import AutopilotConfig
+from autopilot.control.path_controller import PathController, controller_config
+from autopilot.geo import LocalFrame
+from autopilot.links.mavlink_vehicle import (CAPABILITIES, DEFAULT_RATES_HZ, MavlinkConfig,
                                              MavlinkVehicle)
-from autopilot.mission import MissionItem, MissionStore  # noqa: E402
-from autopilot.modes.auto import Auto  # noqa: E402
-from autopilot.modes.base import AUTO, GUIDED, HOLD, MANUAL, RTL, ModeContext, ModesConfig  # noqa: E402
-from autopilot.modes.goto import Guided, Rtl  # noqa: E402
-from autopilot.modes.manager import ModeManager  # noqa: E402
-from autopilot.modes.simple import Hold, Manual  # noqa: E402
-from autopilot.params import ParamStore  # noqa: E402
-from autopilot.types import NavState  # noqa: E402
+from autopilot.mission import MissionItem, MissionStore
+from autopilot.modes.auto import Auto
+from autopilot.modes.base import AUTO, GUIDED, HOLD, MANUAL, RTL, ModeContext, ModesConfig
+from autopilot.modes.goto import Guided, Rtl
+from autopilot.modes.manager import ModeManager
+from autopilot.modes.simple import Hold, Manual
+from autopilot.params import ParamStore
+from autopilot.types import NavState
 
 HOME = (59.9, 10.7)
 FRAME = LocalFrame(*HOME)
