@@ -32,9 +32,10 @@ from autopilot.configio import ConfigError, load_yaml, parse_sets, replace_dotte
 from autopilot.control.path_controller import PathController
 from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
-from autopilot.links.mavlink_nav import MavlinkNavSource, NavSource
+from autopilot.links.mavlink_nav import MavlinkNavSource
 from autopilot.links.mavlink_vehicle import MavlinkVehicle
-from autopilot.links.nmea_nav import NmeaNavSource
+from autopilot.links.nav import NavSource
+from autopilot.links.nmea import NmeaNavSource
 from autopilot.mission import MissionStore
 from autopilot.modes.auto import Auto
 from autopilot.modes.base import HOLD, SEV_CRITICAL, SEV_INFO, ModeContext
@@ -68,7 +69,7 @@ def nav_factories() -> dict[str, Callable[..., NavSource]]:
         if observe is not None:
             raise ConfigError("nav.clock: sim needs nav.source: mavlink (NMEA carries no simulator "
                               "time); use nav.clock: monotonic with nav.source: nmea")
-        return NmeaNavSource(cfg.nav, clock)
+        return NmeaNavSource(cfg.nav, cfg.nav.nmea, clock)
 
     return {"mavlink": mavlink, "nmea": nmea}
 

@@ -1,7 +1,9 @@
 """The autopilot's configuration: one YAML file, composed of the sections of its parts.
 
     mavlink:    links to ground stations, sysid, .tlog      (autopilot.links.mavlink_vehicle)
-    nav:        position/heading source and control clock    (autopilot.links.mavlink_nav)
+    nav:        position/heading source and control clock    (NavSection here: shared fields
+                autopilot.links.nav, MAVLink's autopilot.links.mavlink_nav, `nav.nmea:`
+                autopilot.links.nmea)
     can:        the CAN bus, one line                        (autopilot.links.can_bus)
     can_servo:  the DroneCAN rudder servo link               (autopilot.links.can_servo)
     controller: guidance + heading control, over a preset    (autopilot.control.path_controller)
@@ -23,8 +25,9 @@ from autopilot.configio import ConfigError, from_mapping, load_yaml
 from autopilot.control.path_controller import ControllerConfig, controller_config
 from autopilot.links.can_bus import CanBusConfig
 from autopilot.links.can_servo import CanServoConfig
-from autopilot.links.mavlink_nav import NavConfig
+from autopilot.links.mavlink_nav import MavlinkNavConfig
 from autopilot.links.mavlink_vehicle import MavlinkConfig
+from autopilot.links.nmea import NmeaConfig
 from autopilot.modes.base import ModesConfig
 
 
@@ -42,11 +45,25 @@ class FailsafeConfig:
 
 
 @dataclass(frozen=True)
+class NavSection(MavlinkNavConfig):
+    """YAML section `nav:`: the shared fields (`autopilot.links.nav.NavConfig`), the MAVLink
+    source's fields (flat in `nav:`, as shipped) and the NMEA source's in `nav.nmea:`."""
+
+    nmea: NmeaConfig = field(default_factory=NmeaConfig)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.source == "nmea" and self.clock == "sim":
+            raise ConfigError("nav.clock: sim needs nav.source: mavlink (NMEA carries no simulator "
+                              "time); use nav.clock: monotonic with nav.source: nmea")
+
+
+@dataclass(frozen=True)
 class AutopilotConfig:
     """The whole autopilot configuration (frozen; PARAM_SET makes a new one)."""
 
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
-    nav: NavConfig = field(default_factory=NavConfig)
+    nav: NavSection = field(default_factory=NavSection)
     can: CanBusConfig = field(default_factory=CanBusConfig)
     can_servo: CanServoConfig = field(default_factory=CanServoConfig)
     controller: ControllerConfig = field(default_factory=controller_config)
@@ -79,9 +96,20 @@ def config_from_mapping(data: dict[str, Any], where: str = "") -> AutopilotConfi
     if ctl is not None and not isinstance(ctl, dict):
         raise ConfigError(f"{prefix}controller: expected a mapping")
     controller = controller_config(ctl, f"{prefix}controller")
+    _check_moved_nav_keys(data.get("nav"), prefix)
     cfg = from_mapping(AutopilotConfig, data, where)
     return AutopilotConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__},
                               "controller": controller})
+
+
+def _check_moved_nav_keys(nav: Any, prefix: str) -> None:
+    """Name the new place of the `nav.nmea_*` keys (now `nav.nmea.*`) instead of only "unknown"."""
+    if not isinstance(nav, dict):
+        return
+    for key in nav:
+        if isinstance(key, str) and key.startswith("nmea_"):
+            raise ConfigError(f"{prefix}nav.{key}: unknown key; the NMEA settings moved to the "
+                              f"sub-section nav.nmea: (nav.nmea.{key[5:]})")
 
 
 def load_config(path: str | Path) -> AutopilotConfig:

@@ -12,100 +12,51 @@ real time. A sample becomes a NavState only when both halves of one instant have
 arrived (time_boot_ms within `max_skew_s`); it is stamped with the control clock at
 receipt. Positions are converted to local north/east about the origin with pymap3d.
 
-Bad input is counted in `NavStats`, never raised. `latest(now_s)` returns None when
+Bad input is counted in `MavlinkNavStats`, never raised. `latest(now_s)` returns None when
 nothing valid arrived within `stale_after_s`.
 
-Every nav source offers the interface `NavSource` (service/latest/frame/stats/close),
-so NMEA can replace it by configuration.
+The source offers the interface every nav source has (`autopilot.links.nav.NavSource`:
+service/latest/frame/stats/close), so NMEA can replace it by configuration.
 """
 from __future__ import annotations
 
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Literal, Protocol
+from typing import Any, Callable
 
 from autopilot.mavlink_wire import mavutil
 
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
 from autopilot.geo import LocalFrame, valid_lat_lon
+from autopilot.links.nav import NavConfig, NavStats, ValidityEdge, is_fresh
 from autopilot.types import NavState
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class NavConfig:
-    """YAML section `nav:`."""
+class MavlinkNavConfig(NavConfig):
+    """YAML section `nav:` with `source: mavlink`: the shared fields plus these (flat in `nav:`)."""
 
-    source: Literal["mavlink", "nmea"] = "mavlink"
-    url: str = "udpin:127.0.0.1:14660"      # where the simulator / nav computer sends to
-    # control clock: "monotonic" on the boat, "sim" to follow time_boot_ms of the input (SITL)
-    clock: Literal["monotonic", "sim"] = "monotonic"
-    origin_lat_deg: float | None = None     # local-frame origin; None = first valid fix
-    origin_lon_deg: float | None = None
     stale_after_s: float = 1.0              # no valid sample for this long: no position
     max_skew_s: float = 0.2                 # position and attitude must be this close in time
     source_sysid: int | None = None         # accept only this system id (None: any but ours)
-    # --- source: nmea (autopilot/links/nmea_nav.py, docs/nmea.md). url is then udpin:HOST:PORT
-    # (listen), tcp:HOST:PORT (client), /dev/ttyUSB0[,BAUD] or a pyserial URL (loop://, socket://)
-    nmea_baud: int = 4800                   # serial, when the url gives none (IEC 61162-1: 4800)
-    nmea_position_max_age_s: float = 3.0    # no valid GGA/RMC/GLL this long: no NavState
-    nmea_heading_max_age_s: float = 1.5     # no valid THS/HDT/HDG/HDM this long: no NavState
-    nmea_velocity_max_age_s: float = 3.0    # older SOG/COG (RMC/VTG) is not used (SOG 0, COG = heading)
-    nmea_rate_max_age_s: float = 1.5        # older ROT is not used (yaw rate unknown)
-    nmea_require_checksum: bool = True      # False: also accept sentences without *hh (counted)
-    nmea_max_line_chars: int = 256          # longer sentences are rejected (82 is the standard's limit)
-    nmea_variation_deg: float | None = None  # magnetic variation, E positive, for HDM/HDG without one
-    nmea_reconnect_s: float = 2.0           # TCP / serial: wait this long before reopening
 
     def __post_init__(self) -> None:
-        if (self.origin_lat_deg is None) != (self.origin_lon_deg is None):
-            raise ConfigError("nav.origin_lat_deg and nav.origin_lon_deg: give both or neither")
-        if self.origin_lat_deg is not None:
-            LocalFrame(self.origin_lat_deg, self.origin_lon_deg or 0.0)
+        super().__post_init__()
         if self.stale_after_s <= 0.0 or self.max_skew_s <= 0.0:
             raise ConfigError("nav.stale_after_s and nav.max_skew_s must be > 0")
-        ages = (self.nmea_position_max_age_s, self.nmea_heading_max_age_s, self.nmea_velocity_max_age_s,
-                self.nmea_rate_max_age_s, self.nmea_reconnect_s)
-        if not all(0.0 < a <= 600.0 for a in ages):
-            raise ConfigError("nav.nmea_*_max_age_s and nav.nmea_reconnect_s: expected (0, 600] s")
-        if self.nmea_baud <= 0:
-            raise ConfigError(f"nav.nmea_baud={self.nmea_baud}: expected > 0")
-        if not 82 <= self.nmea_max_line_chars <= 4096:
-            raise ConfigError(f"nav.nmea_max_line_chars={self.nmea_max_line_chars}: expected [82, 4096]")
-        if self.nmea_variation_deg is not None and not -180.0 <= self.nmea_variation_deg <= 180.0:
-            raise ConfigError(f"nav.nmea_variation_deg={self.nmea_variation_deg}: expected [-180, 180]")
 
 
 @dataclass
-class NavStats:
-    """Counters of the nav input (telemetry shows them so a bad link is a number)."""
+class MavlinkNavStats(NavStats):
+    """NavStats of the MAVLink source: `received` counts GLOBAL_POSITION_INT and ATTITUDE
+    messages, `accepted` the NavStates made from pairs, `rejected` invalid values."""
 
-    received: int = 0
-    accepted: int = 0          # NavStates produced
-    rejected: int = 0          # invalid values (range, NaN, (0, 0))
     unpaired: int = 0          # halves that never met their partner
     out_of_order: int = 0      # time_boot_ms went backwards
-    bad_data: int = 0
-    ignored: int = 0           # other messages / other systems
-    stale_events: int = 0      # transitions valid -> stale
-
-
-class NavSource(Protocol):
-    """The one interface of every position/heading input."""
-
-    stats: NavStats
-
-    @property
-    def frame(self) -> LocalFrame | None: ...
-
-    def service(self) -> None: ...
-
-    def latest(self, now_s: float) -> NavState | None: ...
-
-    def close(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -161,7 +112,7 @@ class MavlinkNavSource:
         conn: an open pymavlink connection (tests), else one is opened from cfg.url.
     """
 
-    def __init__(self, cfg: NavConfig, clock: Clock,
+    def __init__(self, cfg: MavlinkNavConfig, clock: Clock,
                  observe_sim_time: Callable[[float], None] | None = None,
                  own_sysid: int = 1, conn: Any = None) -> None:
         self.cfg = cfg
@@ -179,15 +130,14 @@ class MavlinkNavSource:
             except (OSError, ValueError) as err:
                 raise ConfigError(f"nav.url {cfg.url!r}: {err}") from err
         self._conn = conn
-        self._frame = (LocalFrame(cfg.origin_lat_deg, cfg.origin_lon_deg)
-                       if cfg.origin_lat_deg is not None and cfg.origin_lon_deg is not None else None)
+        self._frame = cfg.origin_frame()
         self._pos: _Pos | None = None
         self._att: _Att | None = None
         self._last: NavState | None = None
         self._last_t_s = -math.inf
-        self._was_valid = False
+        self._edge = ValidityEdge()
         self.last_fix: tuple[float, float] | None = None    # lat_deg, lon_deg of the newest sample
-        self.stats = NavStats()
+        self.stats = MavlinkNavStats()
 
     @property
     def frame(self) -> LocalFrame | None:
@@ -261,10 +211,9 @@ class MavlinkNavSource:
     def latest(self, now_s: float) -> NavState | None:
         """The newest NavState, or None when there is none or it is older than stale_after_s."""
         nav = self._last
-        valid = nav is not None and now_s - nav.stamp_s <= self.cfg.stale_after_s
-        if self._was_valid and not valid:
+        valid = nav is not None and is_fresh(nav.stamp_s, now_s, self.cfg.stale_after_s)
+        if self._edge.update(valid):
             self.stats.stale_events += 1
-        self._was_valid = valid
         return nav if valid else None
 
     def close(self) -> None:

@@ -22,11 +22,13 @@ nav:
 #   url: /dev/serial/by-id/usb-FTDI_USB-RS422-if00-port0,38400   # DEVICE,BAUD (4800 for old gear)
 #   # url: udpin:0.0.0.0:10110      # a multiplexer broadcasting NMEA over UDP
 #   # url: tcp:192.168.1.20:10110   # a multiplexer/GPS server over TCP (we connect, and reconnect)
+#   # url: socket://192.168.1.20:10110  # the same as tcp:, pyserial's name for it
 #   clock: monotonic                 # required with nmea
-#   nmea_position_max_age_s: 3.0     # no valid fix this long: no position
-#   nmea_heading_max_age_s: 0.5      # a 10 Hz compass; 1.5 for a 1 Hz gyro
-#   nmea_require_checksum: true
-#   nmea_variation_deg: null         # E positive; only for HDM/HDG when no RMC/HDG variation arrives
+#   nmea:                            # the NMEA source's own settings (docs/nmea.md)
+#     position_max_age_s: 3.0        # no valid fix this long: no position
+#     heading_max_age_s: 0.5         # a 10 Hz compass; 1.5 for a 1 Hz gyro
+#     require_checksum: true
+#     variation_deg: null            # E positive; only for HDM/HDG when no RMC/HDG variation arrives
 can:
   interface: socketcan
   channel: can0

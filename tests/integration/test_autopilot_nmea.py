@@ -85,7 +85,7 @@ def vehicle(tmp_path):
     v = VehicleProcess(tmp_path)
     v.extra = {"nav": {"source": "nmea", "url": f"udpin:127.0.0.1:{v.nav_port}", "clock": "monotonic",
                        "origin_lat_deg": None, "origin_lon_deg": None,
-                       "nmea_position_max_age_s": 1.0, "nmea_heading_max_age_s": 0.5}}
+                       "nmea": {"position_max_age_s": 1.0, "heading_max_age_s": 0.5}}}
     v.start()
     gps = GpsCompass(v.nav_port)
     gps.start()

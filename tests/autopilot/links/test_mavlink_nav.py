@@ -9,7 +9,7 @@ from autopilot.mavlink_wire import dialect as M
 
 from autopilot.clock import ManualClock, SimFollowerClock
 from autopilot.geo import LocalFrame
-from autopilot.links.mavlink_nav import MavlinkNavSource, NavConfig
+from autopilot.links.mavlink_nav import MavlinkNavConfig, MavlinkNavSource
 
 
 class FakeConn:
@@ -50,7 +50,7 @@ def att(t_ms, yaw, rate=0.0):
 
 def make(clock=None, observe=None, **kw):
     conn = FakeConn()
-    cfg = NavConfig(origin_lat_deg=59.9, origin_lon_deg=10.7, **kw)
+    cfg = MavlinkNavConfig(origin_lat_deg=59.9, origin_lon_deg=10.7, **kw)
     return MavlinkNavSource(cfg, clock or ManualClock(5.0), observe, own_sysid=1, conn=conn), conn
 
 
