@@ -74,5 +74,6 @@ def test_boat_example_nmea_section_is_a_valid_config():
     data = yaml.safe_load(text)
     data["nav"] = nav
     cfg = config_from_mapping(data, "boat.example.yaml")
-    assert cfg.nav.source == "nmea" and cfg.nav.url.endswith(",38400") and cfg.nav.nmea.heading_max_age_s == 0.5
+    assert cfg.nav.source == "nmea" and cfg.nav.url.endswith(",38400")
+    assert cfg.nav.nmea.heading_max_age_s == 0.5
     assert cfg.nav.nmea.variation_deg is None and cfg.nav.nmea.require_checksum is True

@@ -11,7 +11,13 @@ from pathlib import Path
 import pynmea2
 import pytest
 
-from autopilot.links.nmea.parse import LineAssembler, SentenceParser, parse_sentence, register_ths, split_sentences
+from autopilot.links.nmea.parse import (
+    LineAssembler,
+    SentenceParser,
+    parse_sentence,
+    register_ths,
+    split_sentences,
+)
 from autopilot.units import KNOT_MPS
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
