@@ -214,6 +214,30 @@ class SerialTransport:
             port.close()
 
 
+def pyserial_url(url: str, default_baud: int) -> tuple[str, int]:
+    """`nav.url` -> (pyserial URL or device, baud [bit/s]) for everything but `udpin:`.
+
+    `tcp:HOST:PORT` becomes `socket://HOST:PORT` (IPv6 literals bracketed); `DEVICE,BAUD`
+    splits into the device and its speed; anything else passes unchanged with default_baud.
+
+    Raises:
+        ConfigError: malformed HOST:PORT or baud.
+    """
+    text = url.strip()
+    if text.startswith("tcp:"):
+        host, port = _host_port(text[4:], url)
+        if ":" in host and not host.startswith("["):
+            host = f"[{host}]"                              # IPv6 literal in a URL
+        return f"socket://{host}:{port}", default_baud
+    if "://" not in text and "," in text:                    # /dev/ttyUSB0,38400
+        device, baud_text = text.rsplit(",", 1)
+        try:
+            return device, int(baud_text)
+        except ValueError as err:
+            raise ConfigError(f"nav.url {url!r}: baud {baud_text!r}") from err
+    return text, default_baud
+
+
 def open_transport(url: str, cfg: NmeaConfig, clock: Clock) -> Transport:
     """The transport named by `url` (`nav.url`, see module doc).
 
@@ -231,16 +255,5 @@ def open_transport(url: str, cfg: NmeaConfig, clock: Clock) -> Transport:
             raise ConfigError(f"nav.url {url!r}: {err}") from err
     if text.startswith(("udpout:", "tcpin:")):
         raise ConfigError(f"nav.url {url!r}: NMEA input listens on udpin: or connects with tcp:")
-    baud = cfg.baud
-    if text.startswith("tcp:"):
-        host, port = _host_port(text[4:], url)
-        if ":" in host and not host.startswith("["):
-            host = f"[{host}]"                              # IPv6 literal in a URL
-        text = f"socket://{host}:{port}"
-    elif "://" not in text and "," in text:                  # /dev/ttyUSB0,38400
-        text, baud_text = text.rsplit(",", 1)
-        try:
-            baud = int(baud_text)
-        except ValueError as err:
-            raise ConfigError(f"nav.url {url!r}: baud {baud_text!r}") from err
-    return SerialTransport(text, baud, clock, cfg.reconnect_s)
+    port_url, baud = pyserial_url(text, cfg.baud)
+    return SerialTransport(port_url, baud, clock, cfg.reconnect_s)

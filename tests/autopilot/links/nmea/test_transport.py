@@ -11,8 +11,7 @@ import pytest
 
 from autopilot.clock import ManualClock
 from autopilot.configio import ConfigError
-from autopilot.links.nmea import NmeaConfig
-from autopilot.links.nmea.transport import SerialTransport, UdpTransport, open_transport
+from autopilot.links.nmea.transport import SerialTransport, UdpTransport, pyserial_url
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
 from nmea_helpers import GGA, HDT, RMC, lines, opened, poll  # noqa: E402
@@ -26,17 +25,15 @@ def test_bad_urls_are_config_errors(url):
 
 
 @pytest.mark.parametrize("url, expected", [
-    ("tcp:127.0.0.1:10110", "socket://127.0.0.1:10110"),      # the old name of pyserial's socket://
-    ("tcp:::1:10110", "socket://[::1]:10110"),
-    ("socket://127.0.0.1:10110", "socket://127.0.0.1:10110"),
-    ("/dev/ttyUSB7,38400", "/dev/ttyUSB7"),
+    ("tcp:127.0.0.1:10110", ("socket://127.0.0.1:10110", 4800)),   # the old name of pyserial's socket://
+    ("tcp:::1:10110", ("socket://[::1]:10110", 4800)),
+    (" socket://127.0.0.1:10110", ("socket://127.0.0.1:10110", 4800)),
+    ("/dev/ttyUSB7,38400", ("/dev/ttyUSB7", 38400)),
+    ("/dev/serial/by-id/usb-FTDI_USB-RS422-if00-port0", ("/dev/serial/by-id/usb-FTDI_USB-RS422-if00-port0", 4800)),
+    ("loop://", ("loop://", 4800)),
 ])
 def test_tcp_and_device_urls_go_to_pyserial(url, expected):
-    tr = open_transport(url, NmeaConfig(), ManualClock())
-    try:
-        assert isinstance(tr, SerialTransport) and tr._url == expected
-    finally:
-        tr.close()
+    assert pyserial_url(url, 4800) == expected
 
 
 def test_udp_datagrams_with_split_and_multiple_sentences():
