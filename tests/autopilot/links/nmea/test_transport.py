@@ -29,7 +29,7 @@ def test_bad_urls_are_config_errors(url):
     ("tcp:::1:10110", ("socket://[::1]:10110", 4800)),
     (" socket://127.0.0.1:10110", ("socket://127.0.0.1:10110", 4800)),
     ("/dev/ttyUSB7,38400", ("/dev/ttyUSB7", 38400)),
-    ("/dev/serial/by-id/usb-FTDI_USB-RS422-if00-port0", ("/dev/serial/by-id/usb-FTDI_USB-RS422-if00-port0", 4800)),
+    ("/dev/serial/by-id/usb-FTDI-if00", ("/dev/serial/by-id/usb-FTDI-if00", 4800)),
     ("loop://", ("loop://", 4800)),
 ])
 def test_tcp_and_device_urls_go_to_pyserial(url, expected):
