@@ -8,7 +8,10 @@ its input in a subclass of `NavStats`, and judges staleness the same way: a samp
 fresh while `now_s - stamp_s <= max_age_s` on the control clock, and each change from
 "a NavState" to "none" is one `stale_events` (`ValidityEdge`).
 
-Adding a source: docs/architecture.md, "where to put a new X".
+A new source: a module (or package) in `autopilot/links/` with a class offering
+`NavSource`, its counters a `NavStats` subclass, its settings a frozen dataclass added
+to `autopilot.config.NavSection` as a sub-section (`nav.<name>:`, like `nav.nmea:`), a
+name in `NavConfig.source`, and an entry in `autopilot.app.nav_factories`.
 """
 from __future__ import annotations
 
