@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from autopilot.configio import ConfigError, from_mapping, load_yaml
+from autopilot.configio import ConfigError, from_mapping
 from autopilot.control.path_controller import ControllerConfig, controller_config
 from autopilot.links.can_bus import CanBusConfig
 from autopilot.links.can_servo import CanServoConfig
@@ -82,8 +82,3 @@ def config_from_mapping(data: dict[str, Any], where: str = "") -> AutopilotConfi
     cfg = from_mapping(AutopilotConfig, data, where)
     return AutopilotConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__},
                               "controller": controller})
-
-
-def load_config(path: str | Path) -> AutopilotConfig:
-    """Load the one file named on the command line."""
-    return config_from_mapping(load_yaml(path), str(path))

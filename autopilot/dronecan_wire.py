@@ -122,11 +122,6 @@ def parse_can_id(arbitration_id: int) -> CanId:
     return CanId(priority, False, source, (arbitration_id >> 8) & 0xFFFF)
 
 
-def message_can_id(priority: int, dtid: int, source_node_id: int) -> int:
-    """The 29-bit ID of a message broadcast (pure; used by tests and tools)."""
-    return ((priority & 0x1F) << 24) | ((dtid & 0xFFFF) << 8) | (source_node_id & 0x7F)
-
-
 # ---------------------------------------------------------------------------------------
 # Bus
 
@@ -396,11 +391,6 @@ def make_node_info_response(name: str, uptime_s: float, health: int, mode: int,
     resp.software_version.minor = sw_minor
     resp.name = name
     return resp
-
-
-def type_name(payload: Any) -> str:
-    """Full DSDL name of a decoded payload, e.g. "uavcan.equipment.actuator.Status"."""
-    return dronecan.get_dronecan_data_type(payload).full_name
 
 
 # ---------------------------------------------------------------------------------------

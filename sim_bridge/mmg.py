@@ -282,8 +282,3 @@ def rk4_step(state: ShipState, rudder_rad: float, rudder_rate_rad_s: float,
     return ShipState(*model.rk4(*state.as_tuple(), rudder_rad, rudder_rate_rad_s,
                                 external.x_n, external.y_n, external.n_nm,
                                 external.current_north_mps, external.current_east_mps, dt))
-
-
-def drift_angle_mmg(u_mps: float, v_mps: float) -> float:
-    """MMG drift angle beta = atan2(-v, u) [rad] (positive in a starboard turn)."""
-    return math.atan2(-v_mps, u_mps)

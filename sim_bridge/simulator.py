@@ -81,11 +81,6 @@ class VesselSimulator:
         """
         return self._yaw_accel
 
-    @property
-    def last_loads(self) -> ExternalLoads:
-        """Environmental loads and current held over the last step."""
-        return self._loads
-
     def _ground_velocity(self) -> tuple[float, float]:
         u, v, _, _, _, psi = self._x
         c, s = math.cos(psi), math.sin(psi)

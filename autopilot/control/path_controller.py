@@ -6,7 +6,7 @@ call: the same code everywhere, with time passed in as `dt`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal, Sequence
 
 from autopilot.configio import ConfigError, from_mapping
@@ -187,9 +187,3 @@ class PathController:
         return ControlOutput(hout.rudder_cmd_rad, psi_d_rad, 0.0, psi_d_rad, 0.0,
                              self.active_index, (), self.finished, 0.0, psi_d_rad,
                              hout.r_hat_rad_s, hout.f_hat_rad_s2, hout.saturated)
-
-
-def with_overrides(cfg: ControllerConfig, **sections: dict[str, Any]) -> ControllerConfig:
-    """Return cfg with fields of its sections replaced, e.g. with_overrides(c, heading={...})."""
-    changes = {name: replace(getattr(cfg, name), **values) for name, values in sections.items()}
-    return replace(cfg, **changes)
