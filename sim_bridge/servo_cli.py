@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -25,6 +26,7 @@ from autopilot.types import ServoLimits
 from sim_bridge.can_servo_node import CanServoNode, CanServoNodeConfig
 
 log = logging.getLogger(__name__)
+_NODE = CanServoNodeConfig()       # the node's defaults are the options' defaults
 
 
 def add_servo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -37,12 +39,12 @@ def add_servo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--can-hop-limit", type=int, default=0)
     p.add_argument("--can-log", default=None, help="CAN log file (.asc or .blf)")
     p.add_argument("--vessel", required=True, help="vessel YAML; its servo: section is used")
-    p.add_argument("--actuator-id", type=int, default=0)
-    p.add_argument("--node-id", type=int, default=20)
-    p.add_argument("--autopilot-node-id", type=int, default=10,
+    p.add_argument("--actuator-id", type=int, default=_NODE.actuator_id)
+    p.add_argument("--node-id", type=int, default=_NODE.node_id)
+    p.add_argument("--autopilot-node-id", type=int, default=_NODE.autopilot_node_id,
                    help="accept commands only from this node (0: any)")
-    p.add_argument("--status-rate-hz", type=float, default=20.0)
-    p.add_argument("--command-timeout-s", type=float, default=0.5)
+    p.add_argument("--status-rate-hz", type=float, default=_NODE.status_rate_hz)
+    p.add_argument("--command-timeout-s", type=float, default=_NODE.command_timeout_s)
     p.add_argument("--starboard-negative", action="store_true",
                    help="wire convention: positive angle = port rudder")
     p.add_argument("--fault", choices=["none", "stuck", "slow", "silent"], default="none")
@@ -90,7 +92,7 @@ def run_servo(args: argparse.Namespace) -> int:
     with CanServoNode(bus, cfg, limits) as node:
         node.run(MonotonicClock(), stop, args.duration_s)
         out = dataclasses.asdict(node.stats)
-        out["angle_deg"] = node.angle_rad * 57.29577951308232
+        out["angle_deg"] = math.degrees(node.angle_rad)
     print(json.dumps(out), flush=True)
     return 0
 

@@ -62,6 +62,12 @@ from sim_bridge.servo import RudderServo
 from sim_bridge.vessel import load_vessel
 
 log = logging.getLogger(__name__)
+_NODE = CanServoNodeConfig()       # the node's defaults are the options' defaults
+
+# The links' defaults: those of configs/autopilot/sitl.yaml (tests/sim_bridge/test_sitl.py checks)
+DEFAULT_NAV_URL = "udpout:127.0.0.1:14660"        # the autopilot's nav.url is udpin: of this
+DEFAULT_CAN_GROUP = "ff01::6472:6f6e:6563:616e"   # interface-local IPv6 group (docs/can.md)
+DEFAULT_CAN_PORT = 43200
 
 TRUTH_COLUMNS = ("t_s", "north_m", "east_m", "psi_rad", "u_mps", "v_mps", "r_rad_s",
                  "rudder_rad", "rudder_cmd_rad", "sog_mps", "cog_rad", "yaw_accel_rad_s2",
@@ -296,20 +302,20 @@ def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--duration-s", type=float, default=None,
                    help="simulated end time (default: the scenario's duration_s)")
-    p.add_argument("--nav-url", default="udpout:127.0.0.1:14660",
+    p.add_argument("--nav-url", default=DEFAULT_NAV_URL,
                    help="where the autopilot's nav input listens (udpout:HOST:PORT)")
     p.add_argument("--can-interface", default="udp_multicast",
                    choices=["socketcan", "udp_multicast", "virtual"])
-    p.add_argument("--can-channel", default="ff01::6472:6f6e:6563:616e",
+    p.add_argument("--can-channel", default=DEFAULT_CAN_GROUP,
                    help="can0/vcan0, or an IPv6 interface-local group ff01::... (udp_multicast)")
-    p.add_argument("--can-port", type=int, default=43200, help="UDP port (udp_multicast)")
+    p.add_argument("--can-port", type=int, default=DEFAULT_CAN_PORT, help="UDP port (udp_multicast)")
     p.add_argument("--can-hop-limit", type=int, default=0)
     p.add_argument("--can-log", default=None, help="CAN log file (.asc or .blf)")
-    p.add_argument("--node-id", type=int, default=20, help="the servo's DroneCAN node id")
-    p.add_argument("--autopilot-node-id", type=int, default=10,
+    p.add_argument("--node-id", type=int, default=_NODE.node_id, help="the servo's DroneCAN node id")
+    p.add_argument("--autopilot-node-id", type=int, default=_NODE.autopilot_node_id,
                    help="accept commands only from this node (0: any)")
-    p.add_argument("--actuator-id", type=int, default=0)
-    p.add_argument("--command-timeout-s", type=float, default=0.5,
+    p.add_argument("--actuator-id", type=int, default=_NODE.actuator_id)
+    p.add_argument("--command-timeout-s", type=float, default=_NODE.command_timeout_s,
                    help="wall seconds without a command before the servo holds its angle")
     p.add_argument("--truth", default=None, help="write the truth CSV here")
     p.add_argument("--hold", action="store_true",

@@ -31,6 +31,9 @@ from autopilot.types import ServoLimits
 
 log = logging.getLogger(__name__)
 
+SEA_WATER_RHO_KG_M3 = 1025.0     # sea water density (the vessels' default)
+AIR_RHO_KG_M3 = 1.225            # air density at sea level, 15 C (ISA)
+
 
 @dataclass(frozen=True)
 class Principal:
@@ -42,7 +45,7 @@ class Principal:
     volume_m3: float = 3.27          # displaced volume; m = rho * volume
     x_g_m: float = 0.25              # centre of gravity forward of midship
     block_coefficient: float = 0.81  # C_b, used only by estimation formulas
-    rho_kg_m3: float = 1025.0        # water density
+    rho_kg_m3: float = SEA_WATER_RHO_KG_M3   # water density
     k_zz_over_l: float = 0.25        # yaw radius of gyration / L_pp (I_zG = m k_zz^2)
     service_speed_mps: float = 1.179  # U_0: approach speed, self-propulsion point
     length_overall_m: float | None = None  # for windage; defaults to length_m
@@ -154,7 +157,7 @@ class Windage:
     c_dl_bow: float = 0.65           # longitudinal, wind from ahead (|gamma| <= 90 deg)
     c_dl_stern: float = 0.55         # longitudinal, wind from astern
     delta_b: float = 0.40            # cross-force parameter
-    rho_air_kg_m3: float = 1.225
+    rho_air_kg_m3: float = AIR_RHO_KG_M3
 
 
 @dataclass(frozen=True)

@@ -31,10 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from autopilot.types import ServoLimits  # noqa: E402
 from sim_bridge.maneuvers import turning_circle, zigzag  # noqa: E402
-from sim_bridge.vessel import (AddedMass, Hull, Principal, Propeller, Rudder,  # noqa: E402
-                               VesselParams, Windage, with_changes)
+from sim_bridge.vessel import (SEA_WATER_RHO_KG_M3, AddedMass, Hull, Principal,  # noqa: E402
+                               Propeller, Rudder, VesselParams, Windage, with_changes)
 
-RHO = 1025.0
+RHO = SEA_WATER_RHO_KG_M3
 NU = 1.19e-6                 # sea water kinematic viscosity at 15 C [m^2/s]
 SERVICE_SPEED_MPS = 7.2      # decision: the paper's simulations start at u = 7.2 m/s (docs/vessels.md)
 TARGET_OS1_DEG, TARGET_OS2_DEG, TARGET_DT_L = 4.3, 8.9, 3.5

@@ -1,14 +1,17 @@
 """sim_bridge.sitl without processes: scenario sections, sensors, servo node in the loop."""
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from autopilot import dronecan_wire as wire
 from autopilot.configio import ConfigError
+from autopilot.links.can_servo import CanServoConfig
 from hil import scenario as hil_scenario
 from sim_bridge import sitl
 from sim_bridge.scenario import InitialState, SensorNoise
@@ -90,3 +93,16 @@ def test_rudder_is_the_node_angle_and_holds_without_commands():
     assert abs(math.degrees(ship.sim.rudder_angle_rad)) <= 35.0
     sender.close()
     node.close()
+
+
+def test_link_defaults_are_those_of_the_sitl_autopilot_config():
+    """`sim-bridge sitl` with no link options talks to `autopilot --config configs/autopilot/sitl.yaml`."""
+    root = Path(__file__).resolve().parents[2]
+    ap = yaml.safe_load((root / "configs/autopilot/sitl.yaml").read_text())
+    args = sitl.add_sitl_arguments(argparse.ArgumentParser()).parse_args(["--scenario", "x.yaml"])
+    assert args.nav_url.replace("udpout:", "udpin:") == ap["nav"]["url"]
+    assert (args.can_interface, args.can_channel, args.can_port, args.can_hop_limit) == (
+        ap["can"]["interface"], ap["can"]["channel"], ap["can"]["port"], ap["can"]["hop_limit"])
+    servo = ap.get("can_servo", {})
+    assert args.node_id == servo.get("servo_node_id", CanServoConfig().servo_node_id)
+    assert args.autopilot_node_id == servo.get("node_id", CanServoConfig().node_id)
