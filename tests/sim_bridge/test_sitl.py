@@ -97,8 +97,7 @@ def test_rudder_is_the_node_angle_and_holds_without_commands():
 
 def test_link_defaults_are_those_of_the_sitl_autopilot_config():
     """`sim-bridge sitl` with no link options talks to `autopilot --config configs/autopilot/sitl.yaml`."""
-    root = Path(__file__).resolve().parents[2]
-    ap = yaml.safe_load((root / "configs/autopilot/sitl.yaml").read_text())
+    ap = yaml.safe_load((REPO / "configs/autopilot/sitl.yaml").read_text())
     args = sitl.add_sitl_arguments(argparse.ArgumentParser()).parse_args(["--scenario", "x.yaml"])
     assert args.nav_url.replace("udpout:", "udpin:") == ap["nav"]["url"]
     assert (args.can_interface, args.can_channel, args.can_port, args.can_hop_limit) == (
