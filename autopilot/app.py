@@ -10,6 +10,10 @@ in the nav messages, so a run may go faster than real time) times the control ta
 stamps nav samples; a wall monotonic clock times the links (heartbeats, retries, stream
 schedules, CAN), which peers judge in real time.
 
+The loop's parts live in autopilot/tasks.py: a Scheduler runs the rate table below, each
+task on its own clock, and sleeps on the wall clock; ControlTask is the control step with
+its fault handling (gap re-seed, fault -> HOLD, non-finite demand -> amidships, counted).
+
 Shutdown on SIGINT/SIGTERM: rudder amidships first (sent on the bus), then close links.
 """
 from __future__ import annotations
@@ -18,7 +22,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 import signal
 import sys
 import time
@@ -37,16 +40,15 @@ from autopilot.links.mavlink_vehicle import MavlinkVehicle
 from autopilot.links.nmea_nav import NmeaNavSource
 from autopilot.mission import MissionStore
 from autopilot.modes.auto import Auto
-from autopilot.modes.base import HOLD, SEV_CRITICAL, SEV_INFO, ModeContext
+from autopilot.modes.base import SEV_INFO, Mode, ModeContext
 from autopilot.modes.goto import Guided, Rtl
 from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
 from autopilot.params import ParamStore
-from autopilot.types import RudderCommand
+from autopilot.tasks import ControlTask, NavInput, RudderOutput, RudderView, Scheduler, Task
 
 log = logging.getLogger(__name__)
 
-MAX_CONTROL_GAP_S = 2.0      # a longer gap re-seeds the active mode (observers, filters)
 SHUTDOWN_AMIDSHIPS_S = 0.3   # keep sending amidships this long before closing the bus
 
 
@@ -73,27 +75,38 @@ def nav_factories() -> dict[str, Callable[..., NavSource]]:
     return {"mavlink": mavlink, "nmea": nmea}
 
 
-@dataclass
-class ControlTaskStats:
-    """Timing of the control task on the control clock (logged at shutdown).
+def mode_table(ctx: ModeContext) -> list[Mode]:
+    """The modes, one instance per MAVLink mode number (STYLE.md §7)."""
+    return [Manual(ctx), Hold(ctx), Auto(ctx), Guided(ctx), Rtl(ctx)]
 
-    In SITL a late step means the loop missed at least one simulator frame, i.e. the
-    autopilot did not keep up with the speed-up (docs/sitl.md).
+
+@dataclass
+class ControlPart:
+    """What the control task steps: controller, modes, rudder state, and the task itself."""
+
+    controller: PathController
+    ctx: ModeContext
+    manager: ModeManager
+    rudder: RudderView
+    task: ControlTask
+
+
+def build_control(cfg: AutopilotConfig, mission: MissionStore, nav: NavInput, servo: RudderOutput,
+                  clock: Clock) -> ControlPart:
+    """Wire the control part (the Autopilot's, and the unit tests' with a ManualClock).
+
+    Args:
+        cfg: the configuration. mission: the mission store. nav: the nav source.
+        servo: the rudder link. clock: the control clock.
+    Raises:
+        ConfigError: the controller refuses the configuration.
     """
-
-    steps: int = 0
-    late: int = 0              # dt > 1.5 control periods
-    max_dt_s: float = 0.0
-
-
-@dataclass
-class RudderView:
-    """Rudder state for telemetry (implements mavlink_vehicle.RudderState)."""
-
-    command_rad: float = 0.0
-    feedback_rad: float | None = None
-    angle_max_rad: float = math.radians(35.0)
-    healthy: bool = False
+    controller = PathController(cfg.controller)
+    ctx = ModeContext(controller, mission, cfg.modes)
+    manager = ModeManager(ctx, mode_table(ctx))
+    rudder = RudderView(angle_max_rad=cfg.controller.rudder.angle_max_rad)
+    task = ControlTask(clock, nav, manager, rudder, servo, period_s=cfg.controller.sample_s)
+    return ControlPart(controller, ctx, manager, rudder, task)
 
 
 class Autopilot:
@@ -119,22 +132,16 @@ class Autopilot:
         self.cfg = cfg
         self.mission = MissionStore(cfg.mission_path, cfg.mavlink.max_mission_items)
         self.mission.load()
-        self.controller = PathController(cfg.controller)
-        self.ctx = ModeContext(self.controller, self.mission, cfg.modes)
-        self.manager = ModeManager(self.ctx, [Manual(self.ctx), Hold(self.ctx), Auto(self.ctx),
-                                              Guided(self.ctx), Rtl(self.ctx)])
-        self.rudder = RudderView(angle_max_rad=cfg.controller.rudder.angle_max_rad)
         self.nav = nav_factories()[cfg.nav.source](cfg, self.control_clock, observe)
         self.bus = open_bus(cfg.can)
         self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
+        part = build_control(cfg, self.mission, self.nav, self.servo, self.control_clock)
+        self.controller, self.ctx, self.manager = part.controller, part.ctx, part.manager
+        self.rudder, self.control_task = part.rudder, part.task
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
         self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.ctx, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
                                       tlog_path=tlog)
-        self._last_control_s: float | None = None
-        self.control_errors = 0
-        self.control_stats = ControlTaskStats()
-        self._nav_was_ok = False
 
     # -- configuration changes from PARAM_SET -------------------------------------------
     def _apply_config(self, new: AutopilotConfig) -> None:
@@ -160,63 +167,30 @@ class Autopilot:
 
     def can_servo(self) -> None:
         self.servo.service(self.wall.now())
-        fb = self.servo.feedback
-        self.rudder.feedback_rad = fb.angle_rad if fb is not None else None
-        self.rudder.healthy = fb is not None and not self.servo.faults
-
-    def control(self) -> None:
-        now = self.control_clock.now()
-        dt = 0.0 if self._last_control_s is None else now - self._last_control_s
-        if self._last_control_s is not None:
-            st = self.control_stats
-            st.steps += 1
-            st.late += dt > 1.5 * self.cfg.controller.sample_s
-            st.max_dt_s = max(st.max_dt_s, dt)
-        self._last_control_s = now
-        nav = self.nav.latest(now)
-        if dt > MAX_CONTROL_GAP_S and nav is not None and self.manager.armed:
-            log.warning("control gap %.1f s: re-seeding %s", dt, self.manager.mode.name)
-            self.manager.set_mode(self.manager.mode.number, nav)
-        dt = min(max(dt, 0.0), MAX_CONTROL_GAP_S)
-        applied = self.rudder.feedback_rad if self.rudder.feedback_rad is not None else self.rudder.command_rad
-        try:
-            cmd = self.manager.step(nav, now, dt, applied)
-        except Exception:   # noqa: BLE001  (a control fault must not kill the process)
-            self.control_errors += 1
-            failed = self.manager.mode.name
-            log.exception("control step in %s failed: HOLD", failed)
-            self.manager.set_mode(HOLD, nav)
-            self.ctx.text(SEV_CRITICAL, f"{failed}: control fault, HOLD")
-            cmd = RudderCommand(0.0, now)
-        lim = self.cfg.controller.rudder.angle_max_rad
-        self.rudder.command_rad = max(-lim, min(lim, cmd.angle_rad)) if math.isfinite(cmd.angle_rad) else 0.0
-        self.servo.command(self.rudder.command_rad)
+        self.rudder.observe(self.servo.feedback, healthy=not self.servo.faults)
 
     # -- loop ----------------------------------------------------------------------------
     def stop(self, *_args: Any) -> None:
         self._stop = True
 
+    def scheduler(self) -> Scheduler:
+        """The rate table with each task's work and clock (links on the wall clock)."""
+        work: dict[str, tuple[Callable[[], object], Clock]] = {
+            "read_links": (self.read_links, self.wall),
+            "can_servo": (self.can_servo, self.wall),
+            "control": (self.control_task.step, self.control_clock),
+        }
+        return Scheduler([Task(name, hz, work[name][1], work[name][0]) for name, hz in rate_table(self.cfg)],
+                         idle_clock=self.wall)
+
     def run(self) -> None:
         """Run the tasks at their rates until stop(); then shut down cleanly."""
-        rates = dict(rate_table(self.cfg))
-        periods = {name: 1.0 / hz for name, hz in rates.items()}
-        tasks: dict[str, Callable[[], None]] = {"read_links": self.read_links,
-                                                "can_servo": self.can_servo, "control": self.control}
-        clocks = {"read_links": self.wall, "can_servo": self.wall, "control": self.control_clock}
-        next_due = {name: clocks[name].now() for name in tasks}
+        sched = self.scheduler()
         self.ctx.text(SEV_INFO, "Autopilot started")
         try:
             while not self._stop:
-                for name, task in tasks.items():
-                    now = clocks[name].now()
-                    if now >= next_due[name]:
-                        # skip missed periods rather than bursting (a stalled loop shows as late)
-                        next_due[name] = max(next_due[name] + periods[name], now)
-                        task()
-                wake = min(next_due["read_links"], next_due["can_servo"])
-                delay = wake - self.wall.now()
-                if delay > 0:
-                    time.sleep(min(delay, 0.005))
+                sched.run_due()
+                sched.idle()
         finally:
             self.shutdown()
 
@@ -225,7 +199,7 @@ class Autopilot:
         if self._closed:
             return
         self._closed = True
-        log.info("control task: %s", json.dumps(dataclasses.asdict(self.control_stats)))
+        log.info("control task: %s", json.dumps(dataclasses.asdict(self.control_task.stats)))
         try:
             self.manager.disarm()
             self.rudder.command_rad = 0.0
@@ -233,7 +207,7 @@ class Autopilot:
             end = self.wall.now() + SHUTDOWN_AMIDSHIPS_S
             while self.wall.now() < end:
                 self.servo.service(self.wall.now())
-                time.sleep(0.02)
+                self.wall.sleep_until(self.wall.now() + 0.02)
         except Exception:   # noqa: BLE001  (closing must go on whatever happened)
             log.exception("rudder amidships at shutdown")
         for close in (self.vehicle.close, self.nav.close, self.servo.close):
