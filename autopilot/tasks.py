@@ -75,9 +75,12 @@ class Scheduler:
         ran = 0
         for task in self.tasks:
             now = task.clock.now()
-            if now >= self.next_due_s[task.name]:
-                # a stalled loop runs each task once and shows as late, rather than bursting
-                self.next_due_s[task.name] = max(self.next_due_s[task.name] + 1.0 / task.rate_hz, now)
+            due = self.next_due_s[task.name]
+            if now >= due:
+                # keep the phase; after a stall run once (it shows as late), skip what was missed
+                period = 1.0 / task.rate_hz
+                nxt = due + (math.floor((now - due) / period) + 1) * period
+                self.next_due_s[task.name] = nxt if nxt > now else nxt + period
                 task.run()
                 self.runs[task.name] += 1
                 ran += 1
