@@ -94,7 +94,8 @@ class CanBusError(Exception):
 
 @dataclass(frozen=True)
 class CanId:
-    """A DroneCAN 29-bit identifier, split into its fields (can-servo.md section 1.1)."""
+    """A DroneCAN 29-bit identifier, split into its fields (DroneCAN specification, CAN bus
+    transport layer: priority, data type or service type, source and destination node)."""
 
     priority: int
     service: bool

@@ -118,7 +118,7 @@ def register_maneuver(sub: argparse._SubParsersAction) -> None:
 
 
 def register_identify(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify", help="Nomoto K, T from a simulated zigzag (mmg.md 7.3)")
+    p = sub.add_parser("identify", help="Nomoto K, T from a simulated zigzag (docs/vessels.md)")
     _common(p)
     p.add_argument("--angle-deg", type=float, default=10.0)
     p.add_argument("--window-s", type=float, default=None, help="fit window [s] (default: whole record)")

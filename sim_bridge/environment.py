@@ -1,19 +1,21 @@
-"""Wind, second-order wave drift and current, as functions of time (mmg.md section 6).
+"""Wind, second-order wave drift and current, as functions of time (docs/vessels.md, "Environment").
 
-Conventions (mmg.md 1.1 and 6): earth angles clockwise from north; loads in body axes
-about midship, X forward, Y to starboard, N bow-to-starboard.
+Conventions (those of the MMG standard, sim_bridge/mmg.py): earth angles clockwise from
+north; loads in body axes about midship, X forward, Y to starboard, N bow-to-starboard.
 
 - Wind (paper Eq. 25) comes FROM `direction_from(t)`; coefficients from Blendermann
-  (1994) as given in MSS (mmg.md 6.1 b), with the vessel's `windage:` row. The
+  (1994, J. Wind Eng. Ind. Aerodyn. 51, 339-351) as implemented in Fossen's Marine Systems
+  Simulator (MSS, `GNC/blendermann94.m`), with the vessel's `windage:` row. The
   apparent wind uses the ship's velocity over ground.
-- Waves (paper Eq. 26) with g and L^2 restored (mmg.md 6.2). The paper's "encounter
-  angle" chi is read as mu = psi_wave_to - psi, the propagation direction relative
+- Waves (paper Eq. 26) with g and L^2 restored, so that it is dimensionally consistent
+  (docs/vessels.md, "Environment"). The paper's "encounter angle" chi is read as mu = psi_wave_to - psi, the propagation direction relative
   to the heading (0 = following, 180 deg = head seas); with `reference: heading`
   (default, the paper's literal reading) chi(t) is that relative angle; with
   `reference: earth` chi(t) is the earth-fixed propagation direction and
   mu = chi - psi. Amplitude is a scenario choice (default 1.0 m, H = 2 m).
 - Current flows TOWARDS `direction_to(t)`; it moves the ship through the kinematics
-  (water-relative state, mmg.md 6.3).
+  (water-relative state, exact for a uniform current: Fossen 2011, "Handbook of Marine
+  Craft Hydrodynamics and Motion Control").
 
 Randomness: optional wind gusts, a first-order Gauss-Markov speed perturbation driven
 by the `np.random.Generator` passed in (seed from the scenario), advanced once per step.
@@ -98,7 +100,7 @@ class EnvironmentConfig:
 
 def relative_wind(speed_mps: float, from_rad: float, psi_rad: float,
                   u_ground_mps: float, v_ground_mps: float) -> tuple[float, float]:
-    """Apparent wind speed and angle (mmg.md 6.1).
+    """Apparent wind speed and angle (from the ship's velocity over ground).
 
     Args:
         speed_mps: true wind speed. from_rad: direction the true wind comes FROM (earth).
@@ -114,7 +116,7 @@ def relative_wind(speed_mps: float, from_rad: float, psi_rad: float,
 
 def blendermann_coefficients(gamma_rad: float, w: Windage,
                              length_overall_m: float) -> tuple[float, float, float]:
-    """Blendermann (1994) C_X, C_Y, C_N (mmg.md 6.1 b; C_N with |gamma| so that it is odd).
+    """Blendermann (1994) C_X, C_Y, C_N as in MSS (C_N with |gamma| so that it is odd).
 
     Args:
         gamma_rad: apparent wind angle (from), 0 = head wind, +pi/2 from starboard.
@@ -146,7 +148,7 @@ def wind_loads(v_a_mps: float, gamma_rad: float, params: VesselParams) -> tuple[
 
 
 def wave_drift_coefficients(lambda_over_l: float) -> tuple[float, float, float]:
-    """Daidola-type polynomials C_Xw, C_Yw, C_Nw (mmg.md 6.2), lam/L clipped to [0.2, 1.2]."""
+    """Daidola et al. (1986) polynomials C_Xw, C_Yw, C_Nw (as used with the paper's Eq. 26), lam/L clipped to [0.2, 1.2]."""
     x = min(max(lambda_over_l, 0.2), 1.2)
     return (0.05 - 0.2 * x + 0.75 * x * x - 0.51 * x ** 3,
             0.46 + 6.83 * x - 15.65 * x * x + 8.44 * x ** 3,
@@ -155,7 +157,7 @@ def wave_drift_coefficients(lambda_over_l: float) -> tuple[float, float, float]:
 
 def wave_drift_loads(amplitude_m: float, length_m: float, mu_rad: float,
                      params: VesselParams) -> tuple[float, float, float]:
-    """Mean second-order wave drift (paper Eq. 26 with g and L^2, mmg.md 6.2).
+    """Mean second-order wave drift (paper Eq. 26 with g and L^2 restored).
 
     Args:
         amplitude_m: wave amplitude a = H/2. length_m: wave length. mu_rad: propagation

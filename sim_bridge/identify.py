@@ -1,4 +1,7 @@
-"""Nomoto K-T identification from a simulated zigzag (mmg.md 7.3).
+"""Nomoto K-T identification from a simulated zigzag (docs/vessels.md, "Nomoto identification").
+
+First-order model T r_dot + r = K delta (Nomoto, Taguchi, Honda & Hirano 1957, "On the
+steering qualities of ships", Int. Shipbuild. Prog. 4(35), 354-370).
 
 Least squares on the once-integrated first-order model
     psi(t) = K I1(t) - T r(t) + c,   I1(t) = integral_0^t delta dt
@@ -41,7 +44,7 @@ class NomotoFit:
 
 def fit_nomoto(rec: Record, length_m: float, speed_mps: float, zigzag_deg: float = 10.0,
                window_s: float | None = None) -> NomotoFit:
-    """Fit K, T (and a constant) to a recorded manoeuvre by linear least squares (mmg.md 7.3).
+    """Fit K, T (and a constant) to a recorded manoeuvre by linear least squares (module doc).
 
     Args:
         rec: time histories (uniform step). length_m: L_pp. speed_mps: U_0 (for K', T').
@@ -66,7 +69,7 @@ def fit_nomoto(rec: Record, length_m: float, speed_mps: float, zigzag_deg: float
 
 def identify_nomoto(params: VesselParams, angle_deg: float = 10.0, dt_s: float | None = None,
                     executions: int = 4, window_s: float | None = None) -> NomotoFit:
-    """Simulate an angle/angle zigzag (starboard first) and fit K, T (mmg.md 7.3).
+    """Simulate an angle/angle zigzag (starboard first) and fit K, T (module doc).
 
     Args:
         params: vessel. angle_deg: zigzag angle [deg]. dt_s: step (None = default).

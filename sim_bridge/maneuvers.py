@@ -1,4 +1,5 @@
-"""Standard manoeuvres in calm water: turning circle and zigzag (mmg.md 4.1, 8.2).
+"""Standard manoeuvres in calm water: turning circle and zigzag (IMO Res. MSC.137(76), 2002,
+"Standards for ship manoeuvrability"; results in docs/vessels.md).
 
 Both start from the steady straight state at the service speed (n_P from the
 self-propulsion balance) with psi = 0, so north is the initial heading direction and
@@ -52,7 +53,11 @@ class _Recorder:
 
 
 def default_dt_s(params: VesselParams) -> float:
-    """A step with dt U/L = 0.0034 (mmg.md 8.1: AD error 0.001 L), rounded down."""
+    """A step with dt U/L = 0.0034, rounded down.
+
+    A step five times longer (dt U/L = 0.017) changes the KVLCC2 advance by < 0.01 L
+    (tests/sim_bridge/test_maneuvers.py), so this one is accurate well beyond the need.
+    """
     dt = 0.0034 * params.principal.length_m / params.principal.service_speed_mps
     return float(f"{dt:.2g}")
 
@@ -64,7 +69,7 @@ def straight_start(params: VesselParams) -> ShipState:
 
 @dataclass(frozen=True)
 class TurningResult:
-    """Turning-circle indices (mmg.md 4.1); lengths over L_pp."""
+    """Turning-circle indices (IMO MSC.137(76) definitions); lengths over L_pp."""
 
     advance_over_L: float            # north at 90 deg heading change
     transfer_over_L: float           # |east| at 90 deg

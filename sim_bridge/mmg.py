@@ -1,21 +1,28 @@
-"""3-DOF MMG standard manoeuvring model (Yasukawa & Yoshimura 2015) and a fixed-step RK4.
+"""3-DOF MMG standard manoeuvring model and a fixed-step RK4.
+
+Source: Yasukawa, H., Yoshimura, Y. (2015), "Introduction of MMG standard method for ship
+maneuvering predictions", J. Mar. Sci. Technol. 20, 37-52, doi:10.1007/s00773-014-0293-y
+(below: "the MMG standard").
 
 Sign conventions (stated once, used everywhere in sim_bridge):
 
 - Earth frame: x0 = north [m], y0 = east [m]; heading psi clockwise from north [rad].
 - Body frame at midship: u forward, v starboard [m/s], r positive bow-to-starboard [rad/s].
-- Velocities u, v are relative to the water (current enters only the kinematics,
-  mmg.md 6.3); position is over ground.
+- Velocities u, v are relative to the water (current enters only the kinematics, as
+  for a uniform current in Fossen 2011, "Handbook of Marine Craft Hydrodynamics and
+  Motion Control", Wiley); position is over ground.
 - MMG drift angle beta = atan2(-v, u) (positive in a starboard turn); it is NOT the
   guidance sideslip atan2(v, u).
 - Rudder delta positive = the deflection that turns the ship to starboard (N_R > 0).
 
-Equation numbers refer to mmg.md sections (2.1 motion, 2.2 hull, 2.3 propeller,
-2.4 rudder). The right-hand side is written with the `math` module on scalars and
+The parts follow the MMG standard's sections: motion equations about midship, hull
+forces, propeller (thrust, wake with C_1/C_2), rudder (normal force, effective inflow,
+hull-rudder interaction). The right-hand side is written with the `math` module on scalars and
 all constants bound in a closure: it is the simulator's hot path (tools/bench.py).
-Hull polynomials are evaluated in the division-free dimensional form of 2.2 with
-U guarded by U_min = 1 % of the service speed; the rudder inflow uses the
-multiplied-out u_R of 2.4 (finite at u = 0).
+Hull polynomials are evaluated in a division-free dimensional form (the non-dimensional
+polynomials multiplied out by U^2) with U guarded by U_min = 1 % of the service speed;
+the rudder inflow u_R is multiplied out by u_P = u (1 - w_P), algebraically the standard's
+form for u > 0 and finite at u = 0 (docs/vessels.md, "Conventions").
 """
 from __future__ import annotations
 
@@ -74,7 +81,7 @@ CALM = ExternalLoads()
 
 
 def make_accel(params: VesselParams, propeller_rps: float | None = None) -> AccelFn:
-    """Build the MMG acceleration function for one vessel (mmg.md 2.1-2.5).
+    """Build the MMG acceleration function for one vessel (the MMG standard, module doc).
 
     Args:
         params: vessel. propeller_rps: n_P [rev/s]; None = params.propeller_rps
@@ -205,7 +212,7 @@ class MmgModel:
 
 def mmg_derivatives(state: ShipState, rudder_rad: float, rudder_rate_rad_s: float,
                     external: ExternalLoads, model: MmgModel) -> StateDot:
-    """Time derivative of the ship state (mmg.md 2.1-2.5 and kinematics 1.1, 6.3).
+    """Time derivative of the ship state (the MMG standard, kinematics over ground with current).
 
     Args:
         state: present state. rudder_rad: actual rudder angle [rad].
@@ -229,7 +236,8 @@ def make_rk4(accel: AccelFn) -> Rk4Fn:
     """Build a classical RK4 step over [u, v, r, north, east, psi] for one accel function.
 
     The rudder is a linear ramp over the step, delta(t0 + tau) = delta0 + rate * tau
-    (the servo is advanced exactly per step, mmg.md 8.2); loads and current are held.
+    (the servo is advanced exactly per step, so the stages see the rudder the servo had);
+    loads and current are held.
 
     Returns:
         rk4(u, v, r, north, east, psi, delta0, rate, x_ext, y_ext, n_ext, c_n, c_e, dt)

@@ -5,8 +5,8 @@ A vessel file (`configs/vessels/*.yaml`) has the top-level sections
 - `name`, `principal`, `added_mass`, `hull`, `propeller`, `rudder`, `windage`, `servo`.
 
 Non-dimensional coefficients (keys ending in `_nd`, or the hull/added-mass derivative
-names) are MMG primes as defined in docs/vessels.md and mmg.md section 1.3
-(forces by 0.5 rho L d U^2, moments by 0.5 rho L^2 d U^2, masses by 0.5 rho L^2 d,
+names) are MMG primes as defined by the MMG standard (Yasukawa & Yoshimura 2015,
+sim_bridge/mmg.py) and docs/vessels.md (forces by 0.5 rho L d U^2, moments by 0.5 rho L^2 d U^2, masses by 0.5 rho L^2 d,
 inertias by 0.5 rho L^4 d). Everything else carries its unit in its name.
 
 The `servo:` section has exactly the shape of `autopilot.types.ServoLimits`
@@ -14,8 +14,8 @@ The `servo:` section has exactly the shape of `autopilot.types.ServoLimits`
 `load_dataclass(ServoLimits, path, "servo")`.
 
 Self-propulsion: unless `propeller.revolutions_rps` is given, n_P is solved so that
-X_H + X_P = 0 at u = service speed, v = r = 0, delta = 0 (mmg.md section 2.3; K_T is
-quadratic in J, so the balance is a quadratic in n_P with a closed-form root).
+X_H + X_P = 0 at u = service speed, v = r = 0, delta = 0 (the MMG standard keeps n_P
+constant during a manoeuvre, at the self-propulsion point; K_T is quadratic in J, so the balance is a quadratic in n_P with a closed-form root).
 """
 from __future__ import annotations
 
@@ -68,10 +68,12 @@ class AddedMass:
 
 @dataclass(frozen=True)
 class Hull:
-    """Hull force derivatives, MMG primes about midship (mmg.md 2.2, 5.4).
+    """Hull force derivatives, MMG primes about midship (the MMG standard's hull polynomials).
 
-    Cubic MMG polynomial plus optional Kijima-type |.| terms (coefficients of v'|v'| and
-    r'|r'|, mmg.md 5.4 option A); zero |.| terms give the MMG standard form.
+    Cubic MMG polynomial plus optional |.| terms (coefficients of v'|v'| and r'|r'|) of
+    the drift-angle form of Kijima, Katsuno, Nakiri & Furukawa (1990), "On the manoeuvring
+    performance of a ship with the parameter of loading condition", J. Soc. Nav. Archit.
+    Jpn. 168, 141-148; zero |.| terms give the MMG standard form.
     """
 
     r_0: float = 0.022               # straight-running resistance coefficient R_0'
@@ -99,7 +101,7 @@ class Hull:
 
 @dataclass(frozen=True)
 class Propeller:
-    """Propeller and its wake (mmg.md 2.3)."""
+    """Propeller and its wake (the MMG standard; wake law `c1c2` or `exp`, docs/vessels.md)."""
 
     diameter_m: float = 0.216
     t_p: float = 0.220               # thrust deduction
@@ -123,7 +125,7 @@ class Propeller:
 
 @dataclass(frozen=True)
 class Rudder:
-    """Rudder and hull-rudder interaction (mmg.md 2.4)."""
+    """Rudder and hull-rudder interaction (the MMG standard's rudder model)."""
 
     area_m2: float = 0.0539          # A_R
     span_m: float = 0.345            # H_R; eta = D_P / H_R
@@ -145,7 +147,7 @@ class Rudder:
 
 @dataclass(frozen=True)
 class Windage:
-    """Above-water areas and the Blendermann (1994) coefficients (mmg.md 6.1 b).
+    """Above-water areas and the Blendermann (1994) coefficients (sim_bridge/environment.py).
 
     Default row: "cargo vessel, loaded" of Blendermann's table as given in MSS.
     """
@@ -192,7 +194,7 @@ class VesselParams:
 
 
 def self_propulsion_rps(params: VesselParams, speed_mps: float) -> float:
-    """Propeller revolutions for X_H + X_P = 0 in straight running at speed_mps (mmg.md 2.3).
+    """Propeller revolutions for X_H + X_P = 0 in straight running at speed_mps (self-propulsion).
 
     With J = u (1 - w_P0) / (n D) the thrust (1 - t_P) rho D^4 (k_0 n^2 + k_1 a n / D
     + k_2 a^2 / D^2), a = u (1 - w_P0), must equal the resistance 0.5 rho L d u^2 R_0':

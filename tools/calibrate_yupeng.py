@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Estimate (mmg.md section 5) and calibrate (section 5.10) the Yupeng MMG model; write its YAML.
+"""Estimate and calibrate the Yupeng MMG model (docs/vessels.md, Yupeng); write its YAML.
 
 Reproducible: deterministic, no randomness. Run from the repository root:
 
@@ -7,14 +7,14 @@ Reproducible: deterministic, no randomness. Run from the repository root:
     .venv/bin/python tools/calibrate_yupeng.py --write configs/vessels/yupeng.yaml
 
 Steps:
-1. Inputs from the source paper's Table 1 plus the assumptions of mmg.md 5.1.
-2. Estimate: Zhou added masses (5.3), Kijima (1990) hull Y, N with |.| terms (5.4, option A),
-   Yoshimura & Masumoto (2012) surge terms (5.5), ITTC-1957 resistance (5.6), Kijima/Taylor
-   propeller and rudder interaction coefficients (5.7).
+1. Inputs from the source paper's Table 1 plus our assumptions (docs/vessels.md, Decisions).
+2. Estimate: Zhou et al. (1983) added masses, Kijima et al. (1990) hull Y, N with |.| terms,
+   Yoshimura & Masumoto (2012) surge terms, ITTC-1957 resistance, Kijima/Taylor propeller and
+   rudder interaction coefficients (each number's source is written beside it in the YAML).
 3. Calibrate four multiplicative knobs on N_R', N_v', f_alpha and N_r|r|' by a bounded
    Gauss-Newton least-squares loop (finite differences, numpy only) against the real
    ship's 10/10 zigzag overshoots 4.3 / 8.9 deg and a 35 deg tactical diameter of 3.5 L
-   (mmg.md 5.10: the middle of the plausible 3-4 L band for a C_b 0.72 ship).
+   (the middle of the plausible 3-4 L band for a C_b 0.72 ship; docs/vessels.md).
 """
 from __future__ import annotations
 
@@ -41,13 +41,13 @@ TARGET_OS1_DEG, TARGET_OS2_DEG, TARGET_DT_L = 4.3, 8.9, 3.5
 DT_WEIGHT = 0.3              # DT only has to land in the plausible band; overshoots matter most
 SEARCH_SAMPLES, SEARCH_SEED = 200, 0
 SEARCH_BOX = ((0.6, 1.4), (0.6, 1.5), (0.8, 2.0), (0.0, 1.2), (0.2, 1.2))
-DT_S = 0.25                  # calibration step: dt U/L = 0.0095 (mmg.md 8.1)
+DT_S = 0.25                  # calibration step: dt U/L = 0.0095 (RK4 is far from its error limit)
 KNOBS = ("n_r", "n_v", "f_alpha", "n_rabsr", "y_vabsv")
-# multiplicative bounds per knob (wider than mmg.md's +-30 %: the Kijima |r|r term had to go
+# multiplicative bounds per knob (wider than a usual +-30 %: the Kijima |r|r term had to go
 # most of the way to zero to bring DT from 5.6 L into the plausible band, see docs/vessels.md)
 KNOB_BOUNDS = ((0.5, 1.6), (0.5, 1.6), (0.5, 1.6), (0.0, 1.6), (0.0, 1.6))
 
-# Table 1 of the source paper [1] and mmg.md 5.1 assumptions [U].
+# Table 1 of the source paper and our assumptions (docs/vessels.md, Decisions).
 INPUTS = {
     "length_m": (189.0, "paper Table 1"),
     "beam_m": (27.8, "paper Table 1"),
@@ -56,14 +56,14 @@ INPUTS = {
     "displacement_t": (42293.0, "paper Table 1 (volume = displacement / 1.025 t/m^3)"),
     "x_g_m": (-0.18, "paper Table 1 (x_c, G aft of midship)"),
     "rudder_area_m2": (38.0, "paper Table 1"),
-    "propeller_diameter_m": (6.0, "ASSUMED, about 0.55 d (mmg.md 5.1)"),
-    "rudder_span_m": (8.0, "ASSUMED (mmg.md 5.1), aspect ratio H_R^2/A_R = 1.68"),
-    "length_overall_m": (199.8, "public description of the ship (mmg.md 5.1)"),
+    "propeller_diameter_m": (6.0, "ASSUMED (not in the paper), about 0.55 d"),
+    "rudder_span_m": (8.0, "ASSUMED (not in the paper), aspect ratio H_R^2/A_R = 1.68"),
+    "length_overall_m": (199.8, "public description of the ship"),
 }
 
 
 def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[str, str]]:
-    """Empirical MMG model of Yupeng (mmg.md 5.2-5.7), before calibration.
+    """Empirical MMG model of Yupeng, before calibration (sources beside each number).
 
     Returns:
         (params, sources): sources maps "section.key" to where the number came from.
@@ -78,7 +78,7 @@ def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[s
     m = RHO * volume
     m_nd = m / (0.5 * RHO * L * L * d)
     x_g_nd = x_g / L
-    # 5.3 Zhou et al. (1983) added masses
+    # Zhou et al. (1983) added masses (regression of Motora's charts)
     lb, db = L / B, d / B
     mx_m = 0.01 * (0.398 + 11.97 * cb * (1 + 3.73 * db) - 2.89 * cb * lb * (1 + 1.13 * db)
                    + 0.175 * cb * lb ** 2 * (1 + 0.541 * db) - 1.107 * lb * db)
@@ -88,8 +88,8 @@ def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[s
     am = AddedMass(m_x=mx_m * m_nd, m_y=my_m * m_nd,
                    j_z=m * jz_gyr ** 2 / (0.5 * RHO * L ** 4 * d))
     for k in ("m_x", "m_y", "j_z"):
-        src[f"added_mass.{k}"] = "Zhou et al. (1983) regression (mmg.md 5.3)"
-    # 5.4 Kijima (1990) hull derivatives, option A, converted with v' = -beta
+        src[f"added_mass.{k}"] = "Zhou et al. (1983) regression of Motora's charts"
+    # Kijima et al. (1990) hull derivatives, drift-angle form converted with v' = -beta
     k = 2 * d / L
     cbl = cb * B / L
     hull = dict(
@@ -108,10 +108,10 @@ def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[s
         y_vvv=0.0, y_rrr=0.0, n_vvv=0.0, n_rrr=0.0,
     )
     for key in hull:
-        src[f"hull.{key}"] = "Kijima et al. (1990), option A (mmg.md 5.4)"
+        src[f"hull.{key}"] = "Kijima et al. (1990), with |.| terms"
     for key in ("y_vvv", "y_rrr", "n_vvv", "n_rrr"):
-        src[f"hull.{key}"] = "0: Kijima form uses |.| terms instead of cubic ones (mmg.md 5.4)"
-    # 5.5 surge terms, Yoshimura & Masumoto (2012)
+        src[f"hull.{key}"] = "0: Kijima form uses |.| terms instead of cubic ones"
+    # surge terms, Yoshimura & Masumoto (2012)
     hull.update(
         x_vv=1.15 * cb / lb - 0.18,
         x_vr=am.m_y - 1.91 * cb / lb + 0.08,
@@ -119,16 +119,15 @@ def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[s
         x_vvvv=-6.68 * cb / lb + 1.1,
     )
     for key in ("x_vv", "x_vr", "x_rr", "x_vvvv"):
-        src[f"hull.{key}"] = "Yoshimura & Masumoto (2012), option B surge terms (mmg.md 5.5)"
-    # 5.6 resistance at the service speed
+        src[f"hull.{key}"] = "Yoshimura & Masumoto (2012, MARSIM) surge terms"
+    # resistance at the service speed: ITTC 1957 friction line, Mumford wetted surface
     re = speed_mps * L / NU
     c_f = 0.075 / (math.log10(re) - 2) ** 2
     c_t = 1.2 * c_f + 0.0002
     wetted = 1.7 * L * d + volume / d
     hull["r_0"] = wetted * c_t / (L * d)
-    src["hull.r_0"] = (f"ITTC-1957 C_F at Re={re:.3g}, 1+k=1.2, C_A=0.0002, Mumford S={wetted:.0f} m^2 "
-                       "(mmg.md 5.6)")
-    # 5.7 propeller and rudder
+    src["hull.r_0"] = (f"ITTC-1957 C_F at Re={re:.3g}, 1+k=1.2, C_A=0.0002, Mumford S={wetted:.0f} m^2")
+    # propeller and rudder
     cp = cb / 0.98
     lam = span ** 2 / area
     prop = Propeller(diameter_m=dia, t_p=0.5 * cp - 0.12, w_p0=0.5 * cb - 0.05,
@@ -136,12 +135,12 @@ def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[s
                      revolutions_rps=None)
     src.update({
         "propeller.diameter_m": INPUTS["propeller_diameter_m"][1],
-        "propeller.t_p": "0.5 C_p - 0.12, C_p = C_b/0.98 (mmg.md 5.7)",
-        "propeller.w_p0": "Taylor 0.5 C_b - 0.05 (mmg.md 5.7)",
-        "propeller.k_0": "KVLCC2 K_T polynomial as placeholder (mmg.md 5.1)",
+        "propeller.t_p": "0.5 C_p - 0.12 (single screw), C_p = C_b/0.98",
+        "propeller.w_p0": "Taylor 0.5 C_b - 0.05 (single screw)",
+        "propeller.k_0": "KVLCC2 K_T polynomial (Yasukawa & Yoshimura 2015) as placeholder",
         "propeller.k_1": "KVLCC2 placeholder", "propeller.k_2": "KVLCC2 placeholder",
-        "propeller.x_p_nd": "Kijima -0.5 (mmg.md 5.7)",
-        "propeller.wake_model": "w_P0 exp(-4 beta_P^2), Hirano/Kijima (mmg.md 2.3, 5.7)",
+        "propeller.x_p_nd": "Kijima -0.5",
+        "propeller.wake_model": "w_P0 exp(-4 beta_P^2), Hirano/Kijima wake in manoeuvring",
         "propeller.revolutions_rps": "null: self-propulsion at principal.service_speed_mps",
     })
     rud = Rudder(area_m2=area, span_m=span,
@@ -152,15 +151,15 @@ def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[s
                  f_alpha=6.13 * lam / (lam + 2.25))
     src.update({
         "rudder.area_m2": INPUTS["rudder_area_m2"][1], "rudder.span_m": INPUTS["rudder_span_m"][1],
-        "rudder.t_r": "1 - t_R = 0.28 C_b + 0.55, Kijima (mmg.md 5.7)",
-        "rudder.a_h": "0.627 C_b - 0.153, Quadvlieg (2013) (mmg.md 5.7)",
-        "rudder.x_h_nd": "-(0.4 + 0.1 C_b) (mmg.md 5.7)", "rudder.x_r_nd": "-0.5 (mmg.md 5.7)",
-        "rudder.gamma_r_neg": "-22.2 (C_b B/L)^2 + 0.02 C_b B/L + 0.68 (mmg.md 5.7)",
-        "rudder.gamma_r_pos": "same formula, both signs (mmg.md 5.7)",
-        "rudder.l_r_nd": "-0.9, Yasukawa as quoted in codes (mmg.md 5.7)",
-        "rudder.epsilon": "Kijima (1990) -156.2 (C_b B/L)^2 + 41.6 C_b B/L - 1.76 (mmg.md 5.7)",
-        "rudder.kappa": "0.55 - 0.8 C_b B/L (mmg.md 5.7)",
-        "rudder.f_alpha": f"Fujii 6.13 Lambda/(Lambda + 2.25), Lambda = {lam:.3f} (mmg.md 2.4)",
+        "rudder.t_r": "1 - t_R = 0.28 C_b + 0.55, Kijima",
+        "rudder.a_h": "0.627 C_b - 0.153, Quadvlieg (2013, PhD thesis TU Delft)",
+        "rudder.x_h_nd": "-(0.4 + 0.1 C_b), empirical", "rudder.x_r_nd": "-0.5, rudder at the stern",
+        "rudder.gamma_r_neg": "-22.2 (C_b B/L)^2 + 0.02 C_b B/L + 0.68, empirical",
+        "rudder.gamma_r_pos": "same formula, both signs",
+        "rudder.l_r_nd": "-0.9, attributed to Yasukawa in public MMG codes",
+        "rudder.epsilon": "Kijima (1990) -156.2 (C_b B/L)^2 + 41.6 C_b B/L - 1.76",
+        "rudder.kappa": "0.55 - 0.8 C_b B/L, empirical",
+        "rudder.f_alpha": f"Fujii & Tsuda (1961) 6.13 Lambda/(Lambda + 2.25), Lambda = {lam:.3f}",
     })
     principal = Principal(length_m=L, beam_m=B, draft_m=d, volume_m3=volume, x_g_m=x_g,
                           block_coefficient=cb, rho_kg_m3=RHO, k_zz_over_l=0.25,
@@ -169,16 +168,16 @@ def estimate(speed_mps: float = SERVICE_SPEED_MPS) -> tuple[VesselParams, dict[s
     src.update({f"principal.{k}": v[1] for k, v in INPUTS.items() if k in
                 ("length_m", "beam_m", "draft_m", "block_coefficient", "x_g_m", "length_overall_m")})
     src["principal.volume_m3"] = INPUTS["displacement_t"][1]
-    src["principal.k_zz_over_l"] = "0.25 L, usual merchant-ship value (mmg.md 5.2)"
+    src["principal.k_zz_over_l"] = "0.25 L, usual merchant-ship value (KVLCC2's in Yasukawa & Yoshimura 2015)"
     src["principal.service_speed_mps"] = "DECISION: 7.2 m/s, the paper's initial speed (docs/vessels.md)"
     src["principal.rho_kg_m3"] = "sea water"
     wind = Windage(frontal_area_m2=800.0, lateral_area_m2=4000.0, centroid_forward_m=0.0,
                    c_dt=0.85, c_dl_bow=0.65, c_dl_stern=0.55, delta_b=0.40)
     src.update({
-        "windage.frontal_area_m2": "ASSUMED, middle of mmg.md 6.1's 700-900 m^2",
-        "windage.lateral_area_m2": "ASSUMED, middle of mmg.md 6.1's 3500-4500 m^2",
+        "windage.frontal_area_m2": "ASSUMED, middle of an estimated 700-900 m^2 (L_oa, freeboard, superstructure)",
+        "windage.lateral_area_m2": "ASSUMED, middle of an estimated 3500-4500 m^2",
         "windage.centroid_forward_m": "ASSUMED at midship",
-        "windage.c_dt": "Blendermann (1994) 'cargo vessel, loaded' (mmg.md 6.1 b)",
+        "windage.c_dt": "Blendermann (1994) 'cargo vessel, loaded' row as given in MSS",
         "windage.c_dl_bow": "Blendermann 'cargo vessel, loaded'",
         "windage.c_dl_stern": "Blendermann 'cargo vessel, loaded'",
         "windage.delta_b": "Blendermann 'cargo vessel, loaded'",
@@ -300,9 +299,9 @@ def render_yaml(params: VesselParams, sources: dict[str, str], factors: np.ndarr
                 base: VesselParams, metrics: dict[str, float]) -> str:
     """The vessel file, every number with its source as a comment."""
     lines = [
-        "# Yupeng (Dalian Maritime University training ship), MMG model estimated per mmg.md 5",
-        "# and calibrated per 5.10. GENERATED by tools/calibrate_yupeng.py; do not edit by hand,",
-        "# rerun the tool (see docs/vessels.md). Calibration targets: 10/10 zigzag 4.3 / 8.9 deg",
+        "# Yupeng (Dalian Maritime University training ship), MMG model estimated from empirical",
+        "# formulas and calibrated (docs/vessels.md). GENERATED by tools/calibrate_yupeng.py; do not",
+        "# edit by hand, rerun the tool. Calibration targets: 10/10 zigzag 4.3 / 8.9 deg",
         f"# (real ship, paper 2.3) and 35 deg tactical diameter {TARGET_DT_L} L; step {DT_S} s.",
         "# Calibrated (factor x estimate): "
         + ", ".join(f"{k} x{f:.4f}" for k, f in zip(KNOBS, factors)),

@@ -1,6 +1,7 @@
-# KVLCC2 tanker, MARIN/SIMMAN free-running model L7 (scale 1/45.714), MMG coefficients of
-# Yasukawa & Yoshimura (2015) as transcribed by public implementations (mmg.md section 3,
-# all [X] unless noted). Conditions of the reproduction targets of mmg.md 4.1:
+# KVLCC2 tanker, MARIN free-running model L7 of SIMMAN 2008 (scale 1/45.714), MMG coefficients
+# of Yasukawa & Yoshimura (2015, J. Mar. Sci. Technol. 20, 37-52) as transcribed identically by
+# public implementations (e.g. ShipMMG/shipmmg) unless noted. Conditions of the reproduction
+# targets of docs/vessels.md (KVLCC2):
 # rho 1025, x_P' = -0.48, C_1/C_2 wake, U_0 = 1.179 m/s, n_P from self-propulsion
 # (11.85 rps), rudder rate 15.68 deg/s (model scale of 2.32 deg/s full scale).
 name: kvlcc2_l7
@@ -44,9 +45,9 @@ propeller:
   k_0: 0.2931
   k_1: -0.2753
   k_2: -0.1385
-  x_p_nd: -0.48            # [1]+[R]; ShipMMG uses -0.69 (mmg.md 3.3)
+  x_p_nd: -0.48            # from one transcription; ShipMMG uses -0.69 (docs/vessels.md)
   wake_model: c1c2
-  c_1: 2.0                 # [1]+[R]
+  c_1: 2.0                 # from one transcription (nikpau/mmgdynamics)
   c_2_pos: 1.6
   c_2_neg: 1.1
   revolutions_rps: null    # solved: self-propulsion at service speed

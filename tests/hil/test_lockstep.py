@@ -44,7 +44,7 @@ def test_rudder_never_beyond_its_limits_even_with_the_saturating_paper_gains():
     assert np.abs(tr["rudder_deg"]).max() <= 35.0 + 1e-9
     assert np.abs(tr["rudder_cmd_deg"]).max() <= 35.0 + 1e-9
     assert np.abs(np.diff(tr["rudder_deg"])).max() <= 5.0 * 0.1 + 1e-9
-    # the printed gains keep the rudder hard over much of the time (paper-notes.md)
+    # the printed gains keep the rudder hard over much of the time (docs/results.md, Experiment 1)
     assert np.mean(np.abs(tr["rudder_deg"]) >= 34.9) > 0.2
 
 

@@ -2,8 +2,7 @@
 
 MAVProxy runs as a child process reading its commands from a stdin pipe; each command
 is typed when its output says the step before is done (`--cmd` runs before a vehicle is
-known, `--non-interactive` reads no commands: shared/reference/ground-station-behaviour.md
-3.8). Only the `wp`, `param` and `mode` modules are loaded (no `terrain` downloads, no
+known, `--non-interactive` reads no commands: observed with MAVProxy 1.8.75). Only the `wp`, `param` and `mode` modules are loaded (no `terrain` downloads, no
 GUI), with `--no-state` and HOME in tmp_path so no `~/.mavinit.scr` runs.
 
 An independent pymavlink client on a third vehicle link checks what the vehicle holds;

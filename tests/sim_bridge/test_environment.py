@@ -48,7 +48,7 @@ def test_wind_signs_and_head_magnitude():
 
 
 def test_wave_drift_closed_form():
-    """mmg.md 6.2: lam/L = 0.44 coefficients; beam seas Y = 0.5 rho g L a^2 C_Yw."""
+    """Daidola et al. (1986) polynomials at lam/L = 0.44; beam seas Y = 0.5 rho g L a^2 C_Yw."""
     cx, cy, cn = wave_drift_coefficients(83.0 / 189.0)
     assert (cx, cy, cn) == pytest.approx((0.064, 1.16, 0.054), abs=0.005)
     x, y, n = wave_drift_loads(1.0, 83.0, -math.pi / 2, YUPENG)

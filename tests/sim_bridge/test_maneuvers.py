@@ -1,4 +1,4 @@
-"""Manoeuvre indices against the reproduction targets of mmg.md 4.1 and the issue's Yupeng targets."""
+"""Manoeuvre indices against the KVLCC2 reproduction targets (docs/vessels.md, KVLCC2) and the issue's Yupeng targets."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -32,7 +32,7 @@ def test_kvlcc2_turning_starboard(kvlcc2):
     res = turning_circle(kvlcc2, 35.0, "starboard", dt_s=0.02)
     assert res.advance_over_L == pytest.approx(3.08, abs=0.1)
     assert res.tactical_diameter_over_L == pytest.approx(3.12, abs=0.1)
-    # mmg.md 4.1 reproduction values (tighter, equation-for-equation check)
+    # reproduction targets of docs/vessels.md (tighter, equation-for-equation check)
     assert res.advance_over_L == pytest.approx(3.08, abs=0.02)
     assert res.transfer_over_L == pytest.approx(1.33, abs=0.02)
     assert res.tactical_diameter_over_L == pytest.approx(3.12, abs=0.02)
@@ -68,7 +68,7 @@ def test_kvlcc2_zigzag_issue_tolerance(kvlcc2):
 
 
 def test_kvlcc2_coarse_step_agrees(kvlcc2):
-    """dt U/L = 0.017 (mmg.md 8.1) stays within 0.01 L of the fine-step advance."""
+    """dt U/L = 0.017 (five times the default step) stays within 0.01 L of the fine-step advance."""
     res = turning_circle(kvlcc2, 35.0, "starboard", dt_s=0.1, heading_change_deg=200.0)
     assert res.advance_over_L == pytest.approx(3.08, abs=0.01)
 
@@ -98,7 +98,7 @@ def test_yupeng_port_starboard_symmetry(yupeng):
 
 
 def test_identify_kvlcc2_matches_reference():
-    """mmg.md 7.3: KVLCC2 L7 10/10 over 120 s gives K' = 1.24, T' = 1.93."""
+    """docs/vessels.md, KVLCC2 Nomoto fit: L7 10/10 over 120 s gives K' = 1.24, T' = 1.93."""
     from sim_bridge.identify import identify_nomoto
     fit = identify_nomoto(load_vessel(KVLCC2), 10.0, dt_s=0.05, executions=6, window_s=120.0)
     assert fit.K_prime == pytest.approx(1.24, abs=0.03)

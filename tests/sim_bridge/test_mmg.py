@@ -55,7 +55,7 @@ def test_symmetric_hull_turns_are_mirror_images():
 
 
 def test_exp_wake_option_changes_port_turn():
-    """mmg.md 4.1 sensitivity: exp(-4 beta^2) wake gives port 35 deg DT about 2.82 L."""
+    """docs/vessels.md, KVLCC2 sensitivity: the exp(-4 beta^2) wake gives port 35 deg DT about 2.82 L."""
     alt = with_changes(KVLCC2, propeller={"wake_model": "exp"})
     res = turning_circle(alt, 35.0, "port", dt_s=0.05, heading_change_deg=200.0)
     assert res.tactical_diameter_over_L == pytest.approx(2.82, abs=0.05)

@@ -44,7 +44,7 @@ def test_servo_section_loads_alone(name, angle_deg, rate_deg_s):
 
 
 def test_kvlcc2_self_propulsion_rps():
-    """mmg.md 4.1: n_P = 11.852 rps at 1.179 m/s."""
+    """docs/vessels.md, KVLCC2: n_P = 11.852 rps at 1.179 m/s (self-propulsion)."""
     assert load_vessel(VESSELS / "kvlcc2.yaml").propeller_rps == pytest.approx(11.852, abs=0.002)
 
 

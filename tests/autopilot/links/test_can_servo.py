@@ -76,7 +76,7 @@ def rig(channel):
     r.close()
 
 
-# -- wire: golden frames (can-servo.md 1.1-1.3) ------------------------------------------
+# -- wire: golden frames (DroneCAN spec: CAN ID, tail byte, multi-frame CRC) -------------
 
 def test_array_command_golden_id_and_tail():
     msg = wire.make_array_command([(1, wire.COMMAND_TYPE_POSITION, math.radians(-12.5))])
