@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from autopilot.configio import ConfigError, from_mapping, load_yaml
+from autopilot.configio import ConfigError, from_mapping
 from autopilot.control.path_controller import ControllerConfig, controller_config
 from autopilot.links.can_bus import CanBusConfig
 from autopilot.links.can_servo import CanServoConfig
@@ -111,7 +111,3 @@ def _check_moved_nav_keys(nav: Any, prefix: str) -> None:
             raise ConfigError(f"{prefix}nav.{key}: unknown key; the NMEA settings moved to the "
                               f"sub-section nav.nmea: (nav.nmea.{key[5:]})")
 
-
-def load_config(path: str | Path) -> AutopilotConfig:
-    """Load the one file named on the command line."""
-    return config_from_mapping(load_yaml(path), str(path))
