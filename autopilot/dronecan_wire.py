@@ -5,15 +5,20 @@ A leaf module (imports only dronecan, python-can, the standard library and
 and the simulated servo node (`sim_bridge.can_servo_node`) speak exactly the same wire.
 
 Serialization, transfer IDs in the tail byte, multi-frame splitting and the transfer
-CRC all come from the `dronecan` package (`Transfer.to_frames`, `TransferManager`,
-`Transfer.from_frames`); nothing here packs bits by hand. What this module adds:
+CRC all come from the `dronecan` package (`Transfer.to_frames`, `Transfer.from_frames`);
+nothing here packs bits by hand. What this module adds:
 
 - `check_bus_params` / `open_can_bus`: the bus from one line of config, refusing IPv4
   multicast and non interface-local IPv6 groups for `udp_multicast` (docs/can.md).
 - `WireBus`: a thin transport over a python-can bus with optional ASC/BLF logging;
   python-can exceptions become `CanBusError`; undecodable datagrams are counted.
 - `Receiver`: frame filter (by CAN ID, before reassembly) + reassembly + decode, where
-  every frame that is not ours or is malformed is counted in `RxCounters`, never raised.
+  every frame that is not ours or is malformed is counted in `RxCounters`, never raised;
+  an exception from the library is contained there too (counted, logged, the frame dropped).
+- `TransferAssembler`: the multi-frame bookkeeping, ours rather than dronecan's
+  `TransferManager`: dronecan 1.0.27's `remove_inactive_transfers` deletes from the dict it
+  iterates, so one never-finished transfer made it raise `RuntimeError: dictionary changed
+  size during iteration` (docs/can.md); ours is timed by the caller's clock and bounded.
 - `encode_transfer` and small message builders/readers.
 
 Units: angles in radians, times in seconds.
@@ -32,7 +37,7 @@ from typing import Any, Callable
 import can
 import dronecan
 from dronecan import uavcan
-from dronecan.transport import Frame, Transfer, TransferError, TransferManager
+from dronecan.transport import Frame, Transfer, TransferError
 
 from autopilot.configio import ConfigError
 
@@ -71,6 +76,7 @@ ARMING_FULLY_ARMED = 255
 
 NODE_OFFLINE_TIMEOUT_S = 3.0          # uavcan.protocol.NodeStatus.OFFLINE_TIMEOUT_MS
 TRANSFER_ID_TIMEOUT_S = 2.0           # spec: receivers may drop idle half-transfers
+MAX_ACTIVE_TRANSFERS = 64             # half transfers kept at once; the oldest goes first
 
 # Payload length [bytes] of the fixed-size messages we read; anything else is malformed
 # (a random single frame must not pass as a truncated Status or NodeStatus).
@@ -401,7 +407,11 @@ def make_node_info_response(name: str, uptime_s: float, health: int, mode: int,
 @dataclass
 class RxCounters:
     """What happened to received frames (every frame lands in exactly one counter,
-    except non-final frames of a multi-frame transfer, counted in `partial`)."""
+    except non-final frames of a multi-frame transfer, counted in `partial`).
+
+    `expired` counts transfers, not frames: half transfers dropped unfinished (idle longer
+    than the transfer-ID timeout, or the oldest when too many were open).
+    """
 
     frames: int = 0
     own_echo: int = 0         # our own frames looped back (udp_multicast)
@@ -410,6 +420,8 @@ class RxCounters:
     malformed: int = 0        # bad tail/toggle/CRC, wrong length, undecodable payload
     partial: int = 0          # frames that started or continued a transfer
     accepted: int = 0         # complete transfers handed to the node
+    library_errors: int = 0   # frames whose handling raised in the dronecan library (dropped)
+    expired: int = 0          # unfinished transfers dropped (see above)
 
 
 @dataclass(frozen=True)
@@ -419,6 +431,72 @@ class Received:
     can_id: CanId
     transfer_id: int
     payload: Any
+
+
+class TransferAssembler:
+    """Collects the frames of multi-frame transfers until their end frame (pure bookkeeping).
+
+    A transfer is keyed as dronecan keys it, by (CAN ID, transfer ID); a start frame
+    (re)starts it, a continuation joins a started one, an end frame hands the frames over.
+    Half transfers idle longer than `timeout_s` are dropped by `expire(now_s)`, and at
+    most `max_active` are kept (a new start drops the oldest), so random start frames
+    cannot grow memory.
+
+    Args:
+        timeout_s: idle time [s] after which a half transfer is dropped.
+        max_active: half transfers kept at once.
+    """
+
+    def __init__(self, timeout_s: float = TRANSFER_ID_TIMEOUT_S,
+                 max_active: int = MAX_ACTIVE_TRANSFERS) -> None:
+        self.timeout_s = timeout_s
+        self.max_active = max_active
+        self._frames: dict[tuple[int, int], list[Frame]] = {}
+        self._last_s: dict[tuple[int, int], float] = {}
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def active(self, key: tuple[int, int]) -> bool:
+        """True while a transfer with this (CAN ID, transfer ID) is being collected."""
+        return key in self._frames
+
+    def receive(self, frame: Frame, now_s: float) -> tuple[list[Frame] | None, int]:
+        """Take one frame (non-empty data) at clock time now_s [s].
+
+        Returns:
+            (the frames of the transfer it completed, or None; how many half transfers
+            it pushed out because too many were open).
+        """
+        tail = frame.bytes[-1]
+        key = (frame.message_id, tail & 0x1F)
+        evicted = 0
+        if tail & 0x80:                                   # start of transfer
+            if key not in self._frames and len(self._frames) >= self.max_active:
+                oldest = min(self._last_s, key=self._last_s.__getitem__)
+                self._drop(oldest)
+                evicted = 1
+            self._frames[key] = []
+        elif key not in self._frames:
+            return None, evicted
+        self._frames[key].append(frame)
+        self._last_s[key] = now_s
+        if tail & 0x40:                                   # end of transfer
+            frames = self._frames[key]
+            self._drop(key)
+            return frames, evicted
+        return None, evicted
+
+    def expire(self, now_s: float) -> int:
+        """Drop half transfers idle longer than timeout_s at now_s [s]; returns how many."""
+        idle = [k for k, t in self._last_s.items() if now_s - t > self.timeout_s]
+        for key in idle:                                  # a list: never delete while iterating
+            self._drop(key)
+        return len(idle)
+
+    def _drop(self, key: tuple[int, int]) -> None:
+        del self._frames[key]
+        del self._last_s[key]
 
 
 class Receiver:
@@ -436,17 +514,33 @@ class Receiver:
         self._own = own_node_id
         self._accept = accept
         self.counters = counters
-        self._tm = TransferManager()
+        self._asm = TransferAssembler()
         self._last_cleanup_s = -math.inf
         self._last_warn_s = -math.inf
+        self._last_error_log_s = -math.inf
 
     def feed(self, msg: can.Message, now_s: float) -> Received | None:
         """Take one frame; return a complete, valid transfer addressed to us, else None.
+
+        Never raises: an exception from the dronecan library while reassembling or
+        decoding is counted in `library_errors` and logged (at most every 5 s), and the
+        frame is dropped.
 
         Args:
             msg: the received frame. now_s: clock time [s] (for log rate limiting and
                 dropping idle half-transfers).
         """
+        try:
+            return self._feed(msg, now_s)
+        except Exception:   # noqa: BLE001  (a library defect must not end the process: counted)
+            self.counters.library_errors += 1
+            if now_s - self._last_error_log_s > 5.0:
+                self._last_error_log_s = now_s
+                log.exception("CAN frame %x dropped: the dronecan library raised (%d so far)",
+                              getattr(msg, "arbitration_id", -1), self.counters.library_errors)
+            return None
+
+    def _feed(self, msg: can.Message, now_s: float) -> Received | None:
         c = self.counters
         c.frames += 1
         if msg.is_error_frame:
@@ -467,11 +561,12 @@ class Receiver:
             return self._reject(now_s, "empty frame")
         if now_s - self._last_cleanup_s > 1.0:
             self._last_cleanup_s = now_s
-            self._tm.remove_inactive_transfers(TRANSFER_ID_TIMEOUT_S)
-        frames = self._tm.receive_frame(Frame(msg.arbitration_id, data))
+            c.expired += self._asm.expire(now_s)
+        frames, evicted = self._asm.receive(Frame(msg.arbitration_id, data), now_s)
+        c.expired += evicted
         if frames is None:
             tail = data[-1]
-            if tail & 0x80 or (msg.arbitration_id, tail & 0x1F) in self._tm.active_transfers:
+            if tail & 0x80 or self._asm.active((msg.arbitration_id, tail & 0x1F)):
                 c.partial += 1
                 return None
             return self._reject(now_s, "continuation frame without start")

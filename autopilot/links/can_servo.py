@@ -18,6 +18,7 @@ the caller passed (a non-finite command keeps the last finite one).
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import math
 import threading
@@ -104,6 +105,7 @@ class CanServoStats:
     tx_node_info: int = 0             # GetNodeInfo responses and requests
     tx_errors: int = 0
     bus_errors: int = 0               # tx/rx failures and error frames
+    handler_errors: int = 0           # decoded transfers whose handling raised (dropped)
     commands_nonfinite: int = 0       # upstream commands replaced by the last finite one
     commands_clamped: int = 0         # encodings the limit clamp changed
     last_command_tx_s: float | None = None   # clock time of the last ArrayCommand sent
@@ -284,12 +286,14 @@ class CanServoAdapter:
         self._thread = None
 
     def close(self) -> None:
-        """Stop the thread and close the bus; safe to call twice."""
+        """Stop the thread, close the bus and log the counters; safe to call twice."""
         if self._closed:
             return
         self._closed = True
         self.stop()
+        stats = dataclasses.asdict(self.stats)
         self._bus.close()
+        log.info("can servo stats: %s", json.dumps(stats, sort_keys=True))
 
     def __enter__(self) -> "CanServoAdapter":
         return self
@@ -335,8 +339,15 @@ class CanServoAdapter:
                 self._stats.bus_errors += 1
                 self._last_bus_error_s = now_s
             got = self._rx.feed(msg, now_s)
-            if got is not None:
+            if got is None:
+                continue
+            try:
                 self._handle(got, now_s)
+            except Exception:   # noqa: BLE001  (a decoded payload we cannot read: counted)
+                self._stats.handler_errors += 1
+                if self._stats.handler_errors == 1 or self._stats.handler_errors % 100 == 0:
+                    log.exception("CAN transfer from node %d not handled (%d so far)",
+                                  got.can_id.source_node_id, self._stats.handler_errors)
 
     def _handle(self, got: Received, now_s: float) -> None:
         cid = got.can_id
