@@ -147,3 +147,21 @@ def test_nmea_position_heading_garbage_and_loss(vehicle):
     assert stats["received"] == stats["accepted"] + stats["invalid"] + stats["ignored"] + stats["rejected"]
     assert stats["position_stale"] == 1 and stats["heading_stale"] == 1 and stats["stale_events"] == 1
     assert "bad sentences so far" in log         # the running process says so, too
+
+
+def test_second_process_cannot_take_the_nmea_port(vehicle, tmp_path):
+    # issue 9, defect 8: a second process bound the same port (SO_REUSEADDR) and split the datagrams
+    v, _gps, client = vehicle
+    client.wait_heartbeat()
+    second = VehicleProcess(tmp_path / "second")
+    (tmp_path / "second").mkdir()
+    second.extra = {"nav": dict(v.extra["nav"])}            # the same nav.url
+    second.start()
+    try:
+        rc = second.proc.wait(20)
+    finally:
+        second.stop()
+    assert rc == 2
+    assert f"127.0.0.1:{v.nav_port} is already in use" in second.log_text()
+    assert v.alive()
+    check_position(client, 3.0)                   # the first one still gets every sentence

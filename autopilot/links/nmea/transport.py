@@ -16,6 +16,7 @@ grows each time the port was opened again, so the source can drop a partial line
 """
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import socket
@@ -62,6 +63,10 @@ def _host_port(text: str, url: str) -> tuple[str, int]:
 class UdpTransport:
     """Listens on HOST:PORT for datagrams (one or more sentences each, or pieces of one).
 
+    The port is bound exclusively: no SO_REUSEADDR / SO_REUSEPORT, so a second process
+    cannot bind it too and take half of the datagrams (Linux lets two UDP sockets share a
+    port only when both ask for it); a port already taken fails the start.
+
     Raises:
         OSError: the address cannot be bound (open_transport makes it a ConfigError).
     """
@@ -71,7 +76,6 @@ class UdpTransport:
         self._max = max_datagrams
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self._sock.bind((host, port))
         except OSError:
             self._sock.close()
@@ -252,6 +256,10 @@ def open_transport(url: str, cfg: NmeaConfig, clock: Clock) -> Transport:
         try:
             return UdpTransport(host, port)
         except OSError as err:
+            if err.errno == errno.EADDRINUSE:
+                raise ConfigError(f"nav.url {url!r}: {host}:{port} is already in use by another "
+                                  "socket (a second autopilot or NMEA reader?); the NMEA port is "
+                                  "bound exclusively") from err
             raise ConfigError(f"nav.url {url!r}: {err}") from err
     if text.startswith(("udpout:", "tcpin:")):
         raise ConfigError(f"nav.url {url!r}: NMEA input listens on udpin: or connects with tcp:")

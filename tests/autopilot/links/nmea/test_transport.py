@@ -133,3 +133,20 @@ def test_serial_loop_url_and_missing_device():
     clock.advance(1.5)
     assert poll(gone, lambda: gone.stats.bad_data == 2)
     gone.close()
+
+
+def test_udp_port_is_bound_exclusively():
+    # issue 9, defect 8: with SO_REUSEADDR a second listener bound the same port and the
+    # datagrams were split between the two processes
+    first = opened(url="udpin:127.0.0.1:0")
+    port = first.transport.address[1]
+    try:
+        with pytest.raises(ConfigError, match=f"127.0.0.1:{port} is already in use"):
+            opened(url=f"udpin:127.0.0.1:{port}")
+        plain = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        plain.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        with pytest.raises(OSError):
+            plain.bind(("127.0.0.1", port))              # nor can anyone else share it
+        plain.close()
+    finally:
+        first.close()
