@@ -59,15 +59,18 @@ def rate_table(cfg: AutopilotConfig) -> tuple[tuple[str, float], ...]:
         ("read_links", 200.0),                           # nav input + GCS links + telemetry due
         ("can_servo", 100.0),                            # drain feedback, send due command
         ("control", 1.0 / cfg.controller.sample_s),      # mode step (control clock)
+        ("watch_nav", 10.0),                             # control step when the control clock stopped
     )
 
 
 def nav_factories() -> dict[str, Callable[..., NavSource]]:
     """Nav sources by `nav.source` (docs/mavlink.md, docs/nmea.md)."""
-    def mavlink(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
-        return MavlinkNavSource(cfg.nav, clock, observe, own_sysid=cfg.mavlink.sysid)
+    def mavlink(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None,
+                wall: Clock | None = None) -> NavSource:
+        return MavlinkNavSource(cfg.nav, clock, observe, own_sysid=cfg.mavlink.sysid, wall_clock=wall)
 
-    def nmea(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
+    def nmea(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None,
+             wall: Clock | None = None) -> NavSource:
         if observe is not None:
             raise ConfigError("nav.clock: sim needs nav.source: mavlink (NMEA carries no simulator "
                               "time); use nav.clock: monotonic with nav.source: nmea")
@@ -133,7 +136,8 @@ class Autopilot:
         self.cfg = cfg
         self.mission = MissionStore(cfg.mission_path, cfg.mavlink.max_mission_items)
         self.mission.load()
-        self.nav = nav_factories()[cfg.nav.source](cfg, self.control_clock, observe)
+        self.nav = nav_factories()[cfg.nav.source](cfg, self.control_clock, observe, self.wall)
+        self._watched_control_s: float | None = None
         self.bus = open_bus(cfg.can)
         self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
         part = build_control(cfg, self.mission, self.nav, self.servo, self.control_clock)
@@ -166,6 +170,22 @@ class Autopilot:
             self.ctx.text(SEV_INFO, "Home set from first fix")
         self.vehicle.service()
 
+    def watch_nav(self) -> None:
+        """Step control on the wall clock while the control clock stands still without a position.
+
+        With `nav.clock: sim` the control clock is the simulator's time, which stops when the
+        simulator dies: the control task would never run again and the rudder would keep its
+        last demand. The nav source judges liveness on the wall clock as well, so here it says
+        "no position" and the step (dt = 0) puts the rudder amidships with a STATUSTEXT, as any
+        position loss does (issue 9, defect 5). On the boat both clocks are one: nothing to do.
+        """
+        if self.control_clock is self.wall:
+            return
+        now = self.control_clock.now()
+        if now == self._watched_control_s and self.nav.latest(now) is None:
+            self.control_task.step()
+        self._watched_control_s = now
+
     def can_servo(self) -> None:
         self.servo.service(self.wall.now())
         self.rudder.observe(self.servo.feedback, healthy=not self.servo.faults)
@@ -180,6 +200,7 @@ class Autopilot:
             "read_links": (self.read_links, self.wall),
             "can_servo": (self.can_servo, self.wall),
             "control": (self.control_task.step, self.control_clock),
+            "watch_nav": (self.watch_nav, self.wall),
         }
         return Scheduler([Task(name, hz, work[name][1], work[name][0]) for name, hz in rate_table(self.cfg)],
                          idle_clock=self.wall)

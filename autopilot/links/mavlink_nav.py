@@ -12,8 +12,13 @@ real time. A sample becomes a NavState only when both halves of one instant have
 arrived (time_boot_ms within `max_skew_s`); it is stamped with the control clock at
 receipt. Positions are converted to local north/east about the origin with pymap3d.
 
-Bad input is counted in `MavlinkNavStats`, never raised. `latest(now_s)` returns None when
-nothing valid arrived within `stale_after_s`.
+Bad input is counted in `MavlinkNavStats`, never raised; the plausibility gates of
+`autopilot.links.nav.NavGate` (speed, yaw rate, range, jump) and a time gate (a pair more
+than `max_time_jump_s` ahead of the last one, which would carry the SITL clock away) reject
+values that are finite but impossible. `latest(now_s)` returns None when nothing valid arrived
+within `stale_after_s`, judged twice: on the control clock, and on the wall (monotonic) clock,
+so that with `nav.clock: sim` a dead simulator, whose time stops with it, still shows as a
+lost input (issue 9, defect 5; docs/reliability.md).
 
 The source offers the interface every nav source has (`autopilot.links.nav.NavSource`:
 service/latest/frame/stats/close), so NMEA can replace it by configuration.
@@ -30,7 +35,8 @@ from autopilot.mavlink_wire import mavutil
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
 from autopilot.geo import LocalFrame, valid_lat_lon
-from autopilot.links.nav import NavConfig, NavStats, ValidityEdge, is_fresh
+from autopilot.links.nav import (Implausible, NavConfig, NavGate, NavStats, ValidityEdge, count_rejected,
+                                 is_fresh)
 from autopilot.types import NavState
 
 log = logging.getLogger(__name__)
@@ -40,14 +46,18 @@ log = logging.getLogger(__name__)
 class MavlinkNavConfig(NavConfig):
     """YAML section `nav:` with `source: mavlink`: the shared fields plus these (flat in `nav:`)."""
 
-    stale_after_s: float = 1.0              # no valid sample for this long: no position
+    # no valid sample for this long, on the control clock and on the wall clock: no position
+    stale_after_s: float = 1.0
     max_skew_s: float = 0.2                 # position and attitude must be this close in time
     source_sysid: int | None = None         # accept only this system id (None: any but ours)
+    max_time_jump_s: float = 60.0           # a pair this far ahead of the last (time_boot_ms) is rejected
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.stale_after_s <= 0.0 or self.max_skew_s <= 0.0:
             raise ConfigError("nav.stale_after_s and nav.max_skew_s must be > 0")
+        if not self.max_time_jump_s > 0.0:
+            raise ConfigError(f"nav.max_time_jump_s={self.max_time_jump_s}: expected > 0")
 
 
 @dataclass
@@ -77,9 +87,11 @@ class _Att:
 
 
 def parse_global_position_int(msg: Any) -> _Pos | None:
-    """GLOBAL_POSITION_INT -> position half; None when invalid."""
+    """GLOBAL_POSITION_INT -> position half; None when invalid (range, unset, hdg > 359.99 deg)."""
     lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
     if not valid_lat_lon(lat, lon):
+        return None
+    if msg.hdg != 65535 and not 0 <= msg.hdg < 36000:
         return None
     hdg = None if msg.hdg == 65535 else math.radians(msg.hdg / 100.0)
     return _Pos(msg.time_boot_ms * 1e-3, lat, lon, msg.vx / 100.0, msg.vy / 100.0, hdg)
@@ -92,9 +104,18 @@ def parse_attitude(msg: Any) -> _Att | None:
     return _Att(msg.time_boot_ms * 1e-3, msg.yaw, msg.yawspeed)
 
 
-def combine(pos: _Pos, att: _Att, frame: LocalFrame, stamp_s: float) -> NavState:
-    """One NavState from the two halves of one instant."""
-    north, east = frame.to_local(pos.lat_deg, pos.lon_deg)
+def check_pair(pos: _Pos, att: _Att, gate: NavGate) -> None:
+    """The gates that need no frame: speed over ground and rate of turn.
+
+    Raises:
+        Implausible: a value the vessel cannot have.
+    """
+    gate.speed(math.hypot(pos.vn_mps, pos.ve_mps))
+    gate.yaw_rate(att.yaw_rate_rad_s)
+
+
+def combine(pos: _Pos, att: _Att, north: float, east: float, stamp_s: float) -> NavState:
+    """One NavState from the two halves of one instant, the position already local [m]."""
     sog = math.hypot(pos.vn_mps, pos.ve_mps)
     cog = math.atan2(pos.ve_mps, pos.vn_mps) if sog > 1e-3 else att.yaw_rad
     return NavState(stamp_s=stamp_s, north_m=north, east_m=east, heading_rad=att.yaw_rad,
@@ -110,13 +131,18 @@ class MavlinkNavSource:
             before stamping), None on the boat.
         own_sysid: the vehicle's system id (its own messages are ignored).
         conn: an open pymavlink connection (tests), else one is opened from cfg.url.
+        wall_clock: the monotonic clock that judges liveness (None: the control clock,
+            right when that is the monotonic clock; app.py always passes its wall clock).
     """
 
     def __init__(self, cfg: MavlinkNavConfig, clock: Clock,
                  observe_sim_time: Callable[[float], None] | None = None,
-                 own_sysid: int = 1, conn: Any = None) -> None:
+                 own_sysid: int = 1, conn: Any = None, wall_clock: Clock | None = None) -> None:
         self.cfg = cfg
         self._clock = clock
+        self._wall = wall_clock if wall_clock is not None else clock
+        self._last_wall_s: float | None = None          # wall time of the newest NavState
+        self._gate = NavGate(cfg)
         self._observe = observe_sim_time
         self._own_sysid = own_sysid
         if conn is None:
@@ -169,14 +195,14 @@ class MavlinkNavSource:
             self.stats.received += 1
             pos = parse_global_position_int(msg)
             if pos is None:
-                self.stats.rejected += 1
+                count_rejected(self.stats, "GLOBAL_POSITION_INT invalid")
                 return
             self._pos = pos
         elif mtype == "ATTITUDE":
             self.stats.received += 1
             att = parse_attitude(msg)
             if att is None:
-                self.stats.rejected += 1
+                count_rejected(self.stats, "ATTITUDE invalid")
                 return
             self._att = att
         else:
@@ -199,19 +225,32 @@ class MavlinkNavSource:
             return
         if t == self._last_t_s:
             return                                  # this instant was already used
+        try:
+            if math.isfinite(self._last_t_s) and t - self._last_t_s > self.cfg.max_time_jump_s:
+                raise Implausible("time jump", f"{t - self._last_t_s:.0f} s ahead")
+            check_pair(pos, att, self._gate)
+            frame = self._frame or self.cfg.first_fix_frame(pos.lat_deg, pos.lon_deg)
+            stamp = self._clock.now() if self._observe is None else max(self._clock.now(), t)
+            north, east = self._gate.position(frame, pos.lat_deg, pos.lon_deg, stamp)
+        except Implausible as bad:
+            count_rejected(self.stats, bad.reason)
+            self._pos = self._att = None            # both halves of a bad instant go
+            return
         if self._observe is not None:
             self._observe(t)
-        if self._frame is None:
-            self._frame = LocalFrame(pos.lat_deg, pos.lon_deg)
-        self._last = combine(pos, att, self._frame, self._clock.now())
+        self._frame = frame
+        self._last = combine(pos, att, north, east, self._clock.now())
         self._last_t_s = t
+        self._last_wall_s = self._wall.now()
         self.last_fix = (pos.lat_deg, pos.lon_deg)
         self.stats.accepted += 1
 
     def latest(self, now_s: float) -> NavState | None:
-        """The newest NavState, or None when there is none or it is older than stale_after_s."""
+        """The newest NavState, or None when there is none or it is older than stale_after_s
+        on the control clock (now_s) or on the wall clock (module doc)."""
         nav = self._last
-        valid = nav is not None and is_fresh(nav.stamp_s, now_s, self.cfg.stale_after_s)
+        valid = (nav is not None and is_fresh(nav.stamp_s, now_s, self.cfg.stale_after_s)
+                 and is_fresh(self._last_wall_s, self._wall.now(), self.cfg.stale_after_s))
         if self._edge.update(valid):
             self.stats.stale_events += 1
         return nav if valid else None

@@ -15,17 +15,28 @@ name in `NavConfig.source`, and an entry in `autopilot.app.nav_factories`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+import math
+from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 from autopilot.configio import ConfigError
-from autopilot.geo import LocalFrame
+from autopilot.geo import DEFAULT_RANGE_M, EXACT_RANGE_M, LocalFrame, OutOfRange
 from autopilot.types import NavState
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class NavConfig:
-    """The fields of YAML section `nav:` that every source has."""
+    """The fields of YAML section `nav:` that every source has.
+
+    The plausibility gates (`NavGate`, docs/reliability.md): a finite number is not yet a
+    valid value. A speed over ground above `max_speed_mps`, a rate of turn above
+    `max_yaw_rate_deg_s`, a position farther than `max_range_m` from the origin, or one that
+    moved from the last accepted position faster than `max_speed_mps` (plus `jump_margin_m`
+    for receiver noise) is rejected and counted, never handed on.
+    """
 
     source: Literal["mavlink", "nmea"] = "mavlink"
     url: str = "udpin:127.0.0.1:14660"      # where the input arrives; each source says which forms
@@ -34,10 +45,23 @@ class NavConfig:
     clock: Literal["monotonic", "sim"] = "monotonic"
     origin_lat_deg: float | None = None     # local-frame origin [deg]; None = first valid fix
     origin_lon_deg: float | None = None
+    max_speed_mps: float = 25.0             # fastest the vessel goes over ground (about 49 kn)
+    max_yaw_rate_deg_s: float = 45.0        # fastest rate of turn a reading may show
+    jump_margin_m: float = 50.0             # a position may move this much more than speed x time
+    max_range_m: float = DEFAULT_RANGE_M    # positions farther from the origin are rejected
 
     def __post_init__(self) -> None:
         if (self.origin_lat_deg is None) != (self.origin_lon_deg is None):
             raise ConfigError("nav.origin_lat_deg and nav.origin_lon_deg: give both or neither")
+        if not 0.0 < self.max_speed_mps <= 150.0:
+            raise ConfigError(f"nav.max_speed_mps={self.max_speed_mps}: expected (0, 150]")
+        if not 0.0 < self.max_yaw_rate_deg_s <= 360.0:
+            raise ConfigError(f"nav.max_yaw_rate_deg_s={self.max_yaw_rate_deg_s}: expected (0, 360]")
+        if not 0.0 <= self.jump_margin_m <= 10_000.0:
+            raise ConfigError(f"nav.jump_margin_m={self.jump_margin_m}: expected [0, 10000]")
+        if not 1_000.0 <= self.max_range_m <= EXACT_RANGE_M:
+            raise ConfigError(f"nav.max_range_m={self.max_range_m}: expected [1000, {EXACT_RANGE_M:.0f}] "
+                              "(beyond it the local frame is not exact)")
         self.origin_frame()                 # range check of the origin (ConfigError)
 
     def origin_frame(self) -> LocalFrame | None:
@@ -48,7 +72,11 @@ class NavConfig:
         """
         if self.origin_lat_deg is None or self.origin_lon_deg is None:
             return None
-        return LocalFrame(self.origin_lat_deg, self.origin_lon_deg)
+        return LocalFrame(self.origin_lat_deg, self.origin_lon_deg, self.max_range_m)
+
+    def first_fix_frame(self, lat_deg: float, lon_deg: float) -> LocalFrame:
+        """The local frame a source makes at its first valid fix when no origin is configured."""
+        return LocalFrame(lat_deg, lon_deg, self.max_range_m)
 
 
 @dataclass
@@ -64,6 +92,7 @@ class NavStats:
     ignored: int = 0           # well formed but not for us (other types, other systems)
     bad_data: int = 0          # transport/parser errors (socket, serial, undecodable bytes)
     stale_events: int = 0      # transitions "a NavState" -> "none" (ValidityEdge)
+    rejected_by: dict[str, int] = field(default_factory=dict)   # rejected, by reason
 
 
 class NavSource(Protocol):
@@ -109,3 +138,78 @@ class ValidityEdge:
         lost = self.valid and not valid
         self.valid = valid
         return lost
+
+
+class Implausible(ValueError):
+    """A sample failed a plausibility gate; `reason` is its counter key (`rejected_by`)."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def count_rejected(stats: NavStats, reason: str) -> None:
+    """One rejected input unit, with its reason (`rejected` and `rejected_by` together)."""
+    stats.rejected += 1
+    stats.rejected_by[reason] = stats.rejected_by.get(reason, 0) + 1
+
+
+class NavGate:
+    """The plausibility gates of one nav source (NavConfig's doc; STYLE.md §6).
+
+    The jump gate compares a position with the last one it accepted: the boat cannot
+    have moved farther than `max_speed_mps` times the time between their receipt stamps,
+    plus `jump_margin_m`. The allowance grows while nothing is accepted, so after a real
+    jump (or a long outage) the position is taken again once it is physically reachable.
+
+    Args:
+        cfg: the `nav:` section (its gate fields).
+    """
+
+    def __init__(self, cfg: NavConfig) -> None:
+        self.cfg = cfg
+        self._ref: tuple[float, float, float] | None = None    # north_m, east_m, stamp_s
+        self._last_log_s = -math.inf
+
+    def speed(self, sog_mps: float) -> None:
+        """Raises Implausible when a speed over ground [m/s] is not finite or above the maximum."""
+        if not (math.isfinite(sog_mps) and 0.0 <= sog_mps <= self.cfg.max_speed_mps):
+            raise Implausible("speed", f"{sog_mps!r} m/s > nav.max_speed_mps={self.cfg.max_speed_mps:g}")
+
+    def yaw_rate(self, rate_rad_s: float) -> None:
+        """Raises Implausible when a rate of turn [rad/s] is not finite or above the maximum."""
+        lim = math.radians(self.cfg.max_yaw_rate_deg_s)
+        if not (math.isfinite(rate_rad_s) and abs(rate_rad_s) <= lim):
+            raise Implausible("yaw rate", f"{rate_rad_s!r} rad/s > nav.max_yaw_rate_deg_s")
+
+    def position(self, frame: LocalFrame, lat_deg: float, lon_deg: float,
+                 stamp_s: float, now_s: float | None = None) -> tuple[float, float]:
+        """Gate a position and return it in the local frame (north_m, east_m).
+
+        Args:
+            frame: the local frame. lat_deg, lon_deg: the position [deg]. stamp_s: its
+                receipt stamp [s, control clock]. now_s: for the log rate limit (default stamp_s).
+        Raises:
+            Implausible: "range" (farther than nav.max_range_m from the origin) or "jump".
+        """
+        now = stamp_s if now_s is None else now_s
+        try:
+            north, east = frame.to_local(lat_deg, lon_deg)
+        except OutOfRange as err:
+            self._log(now, str(err))
+            raise Implausible("range", str(err)) from err
+        if self._ref is not None:
+            n0, e0, t0 = self._ref
+            moved = math.hypot(north - n0, east - e0)
+            allowed = self.cfg.max_speed_mps * max(stamp_s - t0, 0.0) + self.cfg.jump_margin_m
+            if moved > allowed:
+                why = f"position jumped {moved:.0f} m in {stamp_s - t0:.2f} s (at most {allowed:.0f} m)"
+                self._log(now, why)
+                raise Implausible("jump", why)
+        self._ref = (north, east, stamp_s)
+        return north, east
+
+    def _log(self, now_s: float, why: str) -> None:
+        if now_s - self._last_log_s >= 5.0:
+            self._last_log_s = now_s
+            log.warning("nav position rejected: %s", why)

@@ -141,9 +141,9 @@ def test_a_stalled_loop_runs_each_task_once_then_keeps_its_phase():
     sched = Scheduler(tasks, idle_clock=clock)
     sched.run_due()
     clock.advance(3.05)                   # the process was paused for 3.05 s
-    assert sched.run_due() == 3           # once each: no burst of the 610 missed read_links
+    assert sched.run_due() == 4           # once each: no burst of the 610 missed read_links
     assert sched.run_due() == 0           # and not again at the same instant
-    assert counts == {"read_links": 2, "can_servo": 2, "control": 2}
+    assert counts == {"read_links": 2, "can_servo": 2, "control": 2, "watch_nav": 2}
     assert sched.next_due_s["control"] == pytest.approx(3.1)      # on the old 10 Hz grid
 
 
@@ -151,7 +151,8 @@ def test_the_control_task_follows_its_own_clock():
     """SITL: control runs on simulator time, which moves only when frames arrive."""
     cfg = AutopilotConfig()
     wall, sim = ManualClock(), SimFollowerClock()
-    tasks, counts = _counting_tasks(cfg, {"read_links": wall, "can_servo": wall, "control": sim})
+    tasks, counts = _counting_tasks(cfg, {"read_links": wall, "can_servo": wall, "control": sim,
+                                          "watch_nav": wall})
     sched = Scheduler(tasks, idle_clock=wall)
     for frame in range(100):              # 1 s of wall time at 4x: a 40 ms frame per 10 ms
         sim.observe(0.04 * frame)

@@ -165,3 +165,23 @@ def test_second_process_cannot_take_the_nmea_port(vehicle, tmp_path):
     assert f"127.0.0.1:{v.nav_port} is already in use" in second.log_text()
     assert v.alive()
     check_position(client, 3.0)                   # the first one still gets every sentence
+
+
+def test_huge_speed_sentences_neither_kill_nor_silence_the_process(vehicle):
+    # issue 9, defect 1: this one valid sentence raised OverflowError in the GLOBAL_POSITION_INT
+    # encoder (exit 1); SOG 1000 kn left the process alive but position telemetry silent
+    v, gps, client = vehicle
+    client.wait_heartbeat()
+    check_position(client)
+    bad = [b"$GPVTG,45.0,T,,M,1e308,N,,K,A*53\r\n", nmea("GPVTG,45.0,T,,M,1000.0,N,,K,A"),
+           nmea("HEROT,1e308,A")]
+    for _ in range(5):
+        with gps.lock:
+            gps.garbage.extend(bad)
+        time.sleep(0.3)
+        assert v.alive(), v.log_text()[-3000:]
+        m = check_position(client, 3.0)
+        assert (m.vx, m.vy) == (0, 0)                           # the bad speeds were not taken
+    assert v.stop() == 0, v.log_text()[-3000:]
+    stats = nav_stats_from_log(v.log_text())
+    assert stats["rejected_by"] == {"speed": 10, "yaw rate": 5}

@@ -25,7 +25,7 @@ from typing import Any, Literal
 
 from autopilot.clock import Clock
 from autopilot.geo import LocalFrame
-from autopilot.links.nav import NavConfig, NavStats, ValidityEdge, is_fresh
+from autopilot.links.nav import Implausible, NavConfig, NavGate, NavStats, ValidityEdge, is_fresh
 from autopilot.links.nmea.config import NmeaConfig
 from autopilot.links.nmea.parse import (
     STANDARD_MAX_CHARS,
@@ -65,7 +65,6 @@ class NmeaStats(NavStats):
     position_invalid: int = 0
     heading_stale: int = 0
     heading_invalid: int = 0
-    rejected_by: dict[str, int] = field(default_factory=dict)
     invalid_by: dict[str, int] = field(default_factory=dict)
     ignored_by: dict[str, int] = field(default_factory=dict)
     accepted_by: dict[str, int] = field(default_factory=dict)
@@ -102,6 +101,7 @@ class NmeaNavSource:
         self._restarts = self.transport.restarts
         self._lines = LineAssembler(max(1024, 4 * nmea.max_line_chars))
         self._frame = cfg.origin_frame()
+        self._gate = NavGate(cfg)
         self._pos: PositionFix | None = None
         self._vel: GroundVelocity | None = None
         self._headings: dict[int, HeadingFix] = {}
@@ -173,6 +173,8 @@ class NmeaNavSource:
 
     def _handle(self, text: str, stamp_s: float) -> None:
         out = self._parser.parse(text, stamp_s, self.variation_deg)
+        if out.kind == "accepted":
+            out = self._plausible(out, stamp_s)
         self._count(out)
         if out.kind == "invalid":
             self._invalid[out.quantity] = (stamp_s, out.reason)
@@ -185,8 +187,6 @@ class NmeaNavSource:
             self.stats.missing_checksum_accepted += 1
         if out.position is not None:
             self._pos = out.position
-            if self._frame is None:
-                self._frame = LocalFrame(out.position.lat_deg, out.position.lon_deg)
             self.last_fix = (out.position.lat_deg, out.position.lon_deg)
             self.position_source = out.sentence
         if out.velocity is not None:
@@ -197,6 +197,24 @@ class NmeaNavSource:
             self._rate = out.rate
         if out.variation_deg is not None:
             self._variation_rx_deg = out.variation_deg
+
+    def _plausible(self, out: Outcome, stamp_s: float) -> Outcome:
+        """The accepted outcome, or a rejected one when a field fails a gate (the whole
+        sentence is dropped: one implausible field makes the others suspect too)."""
+        gate = self._gate
+        try:
+            if out.velocity is not None:
+                gate.speed(out.velocity.sog_mps)
+            if out.rate is not None:
+                gate.yaw_rate(out.rate.yaw_rate_rad_s)
+            if out.position is not None:
+                pos = out.position
+                frame = self._frame or self.cfg.first_fix_frame(pos.lat_deg, pos.lon_deg)
+                gate.position(frame, pos.lat_deg, pos.lon_deg, stamp_s)
+                self._frame = frame
+        except Implausible as bad:
+            return Outcome("rejected", bad.reason, out.sentence)
+        return out
 
     def _count(self, out: Outcome) -> None:
         st = self.stats

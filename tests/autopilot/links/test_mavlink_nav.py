@@ -110,3 +110,77 @@ def test_unaligned_halves_do_not_pair_and_sim_clock_follows():
     conn.put(att(1400, 0.0))
     src.service()
     assert src.stats.out_of_order == 1 and src.stats.accepted == 1
+
+
+# --- plausibility gates and liveness (issue 9, defects 1, 5 and 7) -----------------------------
+def test_impossible_values_are_rejected_by_reason():
+    clock = ManualClock(0.0)
+    src, conn = make(clock, max_speed_mps=20.0, max_yaw_rate_deg_s=30.0)
+    f = LocalFrame(59.9, 10.7)
+    conn.put(gpi(0, 59.9, 10.7, vn=300.0))                      # 300 m/s over ground
+    conn.put(att(0, 0.0))
+    conn.put(gpi(100, 59.9, 10.7))
+    conn.put(att(100, 0.0, rate=1e30))                           # finite, absurd rate of turn
+    conn.put(gpi(200, 59.9, 10.7, hdg=40000))                    # hdg beyond 359.99 deg
+    far = LocalFrame(59.9, 10.7, max_range_m=500_000.0).to_geodetic(300_000.0, 0.0)
+    conn.put(gpi(300, *far))                                     # beyond nav.max_range_m
+    conn.put(att(300, 0.0))
+    src.service()
+    assert src.stats.rejected_by == {"speed": 1, "yaw rate": 1, "GLOBAL_POSITION_INT invalid": 1,
+                                     "range": 1}
+    assert src.stats.rejected == 4 and src.stats.accepted == 0 and src.latest(0.0) is None
+    near = f.to_geodetic(10.0, 0.0)
+    conn.put(gpi(400, *near))
+    conn.put(att(400, 0.0))
+    src.service()
+    assert src.latest(0.0) is not None and src.frame.lat0_deg == 59.9
+
+
+def test_a_position_jump_is_rejected_and_reached_later():
+    clock = ManualClock(0.0)
+    src, conn = make(clock, max_speed_mps=10.0, jump_margin_m=20.0)
+    f = LocalFrame(59.9, 10.7)
+    conn.put(gpi(0, 59.9, 10.7))
+    conn.put(att(0, 0.0))
+    src.service()
+    clock.advance(0.1)
+    conn.put(gpi(100, *f.to_geodetic(5_000.0, 0.0)))             # 5 km in 0.1 s
+    conn.put(att(100, 0.0))
+    src.service()
+    assert src.stats.rejected_by == {"jump": 1}
+    assert src.latest(clock.now()).north_m == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_time_jump_is_rejected_so_the_sim_clock_is_not_carried_away():
+    sim = SimFollowerClock()
+    src, conn = make(sim, sim.observe)
+    conn.put(gpi(1000, 59.9, 10.7))
+    conn.put(att(1000, 0.0))
+    conn.put(gpi(4_000_000_000, 59.9, 10.7))                     # 46 days ahead
+    conn.put(att(4_000_000_000, 0.0))
+    conn.put(gpi(1100, 59.9, 10.7))
+    conn.put(att(1100, 0.0))
+    src.service()
+    assert src.stats.rejected_by == {"time jump": 1}
+    assert sim.now() == pytest.approx(1.1) and src.stats.accepted == 2
+
+
+def test_a_dead_simulator_shows_on_the_wall_clock():
+    # with nav.clock: sim, simulator time stops when the simulator dies: position stayed "current"
+    sim, wall = SimFollowerClock(), ManualClock(100.0)
+    conn = FakeConn()
+    cfg = MavlinkNavConfig(origin_lat_deg=59.9, origin_lon_deg=10.7, stale_after_s=1.0)
+    src = MavlinkNavSource(cfg, sim, sim.observe, own_sysid=1, conn=conn, wall_clock=wall)
+    conn.put(gpi(5000, 59.9, 10.7))
+    conn.put(att(5000, 0.0))
+    src.service()
+    assert src.latest(sim.now()) is not None
+    wall.advance(0.9)
+    assert src.latest(sim.now()) is not None
+    wall.advance(0.2)                                 # 1.1 s of silence in real time
+    assert sim.now() == pytest.approx(5.0)            # simulator time has not moved
+    assert src.latest(sim.now()) is None and src.stats.stale_events == 1
+    conn.put(gpi(5100, 59.9, 10.7))
+    conn.put(att(5100, 0.0))
+    src.service()
+    assert src.latest(sim.now()) is not None

@@ -288,9 +288,53 @@ def test_origin_is_the_first_fix_when_not_configured():
     assert src.frame is None
     src.feed(lines(GGA, HDT), 0.0)
     assert src.frame is not None and (src.frame.lat0_deg, src.frame.lon0_deg) == (50.0, -8.0)
-    src.feed(lines(nmea("GPGGA,120001,5000.0540,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,"), HDT), 0.0)
-    nav = src.latest(0.0)
+    src.feed(lines(nmea("GPGGA,120011,5000.0540,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,"), HDT), 10.0)
+    nav = src.latest(10.0)                        # 100 m in 10 s: plausible
     assert nav.north_m == pytest.approx(100.1, abs=0.5) and abs(nav.east_m) < 0.01
+
+
+# --- plausibility gates (issue 9, defects 1 and 7) ------------------------------------------
+def test_huge_speed_is_rejected_and_counted():
+    # `$GPVTG,45.0,T,,M,1e308,N,,K,A*53` killed the process in the GLOBAL_POSITION_INT encoder
+    src = make()
+    src.feed(lines(GGA, HDT, "$GPVTG,45.0,T,,M,1e308,N,,K,A*53", nmea("GPVTG,45.0,T,,M,1000.0,N,,K,A")), 0.0)
+    assert src.stats.rejected_by == {"speed": 2} and src.stats.rejected == 2
+    nav = src.latest(0.0)
+    assert nav is not None and nav.sog_mps == 0.0          # no velocity taken
+    src.feed(lines(nmea("GPVTG,45.0,T,,M,10.0,N,,K,A")), 0.0)
+    assert src.latest(0.0).sog_mps == pytest.approx(10.0 * KNOT_MPS)
+
+
+def test_huge_rate_of_turn_is_rejected():
+    src = make()
+    src.feed(lines(GGA, HDT, nmea("HEROT,1e308,A"), nmea("HEROT,-3000.0,A"), nmea("HEROT,-30.0,A")), 0.0)
+    assert src.stats.rejected_by == {"yaw rate": 2}
+    assert src.latest(0.0).yaw_rate_rad_s == pytest.approx(math.radians(-0.5))
+
+
+def test_a_position_jump_is_rejected_until_it_is_reachable():
+    # thousands of km were accepted and three waypoints "reached" within 0.2 s
+    src = make(max_speed_mps=10.0, jump_margin_m=20.0)
+    src.feed(lines(GGA, HDT), 0.0)
+    far = nmea("GPGGA,120001,5010.0000,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,")   # 18.5 km north
+    src.feed(lines(far, HDT), 1.0)
+    assert src.stats.rejected_by == {"jump": 1}
+    assert src.latest(1.0).north_m == pytest.approx(0.0, abs=1e-6)   # the old fix, still fresh
+    near = nmea("GPGGA,120002,5000.0054,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,")  # 10 m
+    src.feed(lines(near, HDT), 2.0)
+    assert src.latest(2.0).north_m == pytest.approx(10.0, abs=0.1)
+    src.feed(lines(far, HDT), 2000.0)           # 18.5 km in ~2000 s at 10 m/s: reachable
+    assert src.latest(2000.0).north_m == pytest.approx(18_530.0, abs=20.0)
+    assert src.stats.rejected == 1
+
+
+def test_a_position_beyond_the_range_is_rejected():
+    src = make(origin_lat_deg=50.0, origin_lon_deg=-8.0, max_range_m=10_000.0, max_speed_mps=100.0)
+    far = nmea("GPGGA,120001,5010.0000,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,")   # 18.5 km
+    src.feed(lines(far, HDT), 0.0)
+    assert src.stats.rejected_by == {"range": 1} and src.latest(0.0) is None
+    src.feed(lines(GGA, HDT), 0.0)
+    assert src.latest(0.0) is not None
 
 
 # --- bad input never raises and is counted ------------------------------------------------
