@@ -33,7 +33,7 @@ from autopilot.control.path_controller import PathController
 from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
 from autopilot.links.mavlink_nav import MavlinkNavSource, NavSource
-from autopilot.links.mavlink_vehicle import MavlinkVehicle
+from autopilot.links.mavlink import MavlinkVehicle
 from autopilot.links.nmea_nav import NmeaNavSource
 from autopilot.mission import MissionStore
 from autopilot.modes.auto import Auto
@@ -88,7 +88,7 @@ class ControlTaskStats:
 
 @dataclass
 class RudderView:
-    """Rudder state for telemetry (implements mavlink_vehicle.RudderState)."""
+    """Rudder state for telemetry (implements autopilot.links.mavlink.RudderState)."""
 
     command_rad: float = 0.0
     feedback_rad: float | None = None
@@ -128,7 +128,7 @@ class Autopilot:
         self.bus = open_bus(cfg.can)
         self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
-        self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.ctx, self.mission, self.params,
+        self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
                                       tlog_path=tlog)
         self._last_control_s: float | None = None

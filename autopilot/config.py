@@ -1,6 +1,6 @@
 """The autopilot's configuration: one YAML file, composed of the sections of its parts.
 
-    mavlink:    links to ground stations, sysid, .tlog      (autopilot.links.mavlink_vehicle)
+    mavlink:    links to ground stations, sysid, .tlog      (autopilot.links.mavlink)
     nav:        position/heading source and control clock    (autopilot.links.mavlink_nav)
     can:        the CAN bus, one line                        (autopilot.links.can_bus)
     can_servo:  the DroneCAN rudder servo link               (autopilot.links.can_servo)
@@ -23,8 +23,8 @@ from autopilot.configio import ConfigError, from_mapping, load_yaml
 from autopilot.control.path_controller import ControllerConfig, controller_config
 from autopilot.links.can_bus import CanBusConfig
 from autopilot.links.can_servo import CanServoConfig
+from autopilot.links.mavlink import MavlinkConfig
 from autopilot.links.mavlink_nav import NavConfig
-from autopilot.links.mavlink_vehicle import MavlinkConfig
 from autopilot.modes.base import ModesConfig
 
 

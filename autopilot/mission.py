@@ -34,12 +34,17 @@ FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
 ACCEPTED_FRAMES = GLOBAL_FRAMES | {FRAME_MISSION}
 
-# MAV_CMD numbers that carry a position in x/y.
+# The core's mission command numbers: the MAV_CMD values items carry (MissionItem.command
+# is stored as received). The one set the core uses; the MAVLink link uses the dialect's
+# MAV_CMD_* names, and tests/autopilot/test_mission.py checks that both agree.
 CMD_NAV_WAYPOINT = 16
 CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_DO_CHANGE_SPEED = 178
-POSITIONAL_COMMANDS = frozenset({16, 17, 18, 19, 21, 22, 31, 82})
 SUPPORTED_COMMANDS = frozenset({CMD_NAV_WAYPOINT, CMD_NAV_RETURN_TO_LAUNCH, CMD_DO_CHANGE_SPEED})
+# Commands whose x/y carry a position, checked on upload even though AUTO skips all but
+# NAV_WAYPOINT: NAV_WAYPOINT 16, NAV_LOITER_UNLIM 17, NAV_LOITER_TURNS 18, NAV_LOITER_TIME 19,
+# NAV_LAND 21, NAV_TAKEOFF 22, NAV_LOITER_TO_ALT 31, NAV_SPLINE_WAYPOINT 82.
+POSITIONAL_COMMANDS = frozenset({CMD_NAV_WAYPOINT, 17, 18, 19, 21, 22, 31, 82})
 
 # MAV_MISSION_RESULT
 MISSION_ACCEPTED = 0
@@ -108,12 +113,6 @@ class MissionItem:
         for k in ("param1", "param2", "param3", "param4", "z"):
             kw[k] = math.nan if kw.get(k) is None else float(kw[k])
         return cls(**kw)
-
-
-def home_item(lat_deg: float, lon_deg: float, alt_m: float) -> MissionItem:
-    """The item 0 a download reports for a known home (ArduPilot: NAV_WAYPOINT, frame 0)."""
-    return MissionItem(CMD_NAV_WAYPOINT, FRAME_GLOBAL, 0.0, 0.0, 0.0, 0.0,
-                       int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), alt_m, 1)
 
 
 def validate_item(seq: int, item: MissionItem) -> int:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
 
 from autopilot.configio import ConfigError
 
@@ -76,14 +75,6 @@ class RudderFeedback:
     angle_rad: float                # servo's reported actual angle, positive to starboard
     stamp_s: float                  # clock time of receipt
     healthy: bool = True
-
-
-class MissionCommand(Enum):
-    """MAVLink MAV_CMD numbers for the mission items the boat understands."""
-
-    NAV_WAYPOINT = 16
-    NAV_RETURN_TO_LAUNCH = 20
-    DO_CHANGE_SPEED = 178
 
 
 @dataclass(frozen=True)

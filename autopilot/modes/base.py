@@ -3,7 +3,8 @@
 Modes are small objects (STYLE.md §7) with ArduPilot Rover numbers. They get their
 collaborators from a `ModeContext`; they never touch links. Events for the ground
 station (STATUSTEXT, MISSION_ITEM_REACHED) are queued on the context and drained by
-the MAVLink vehicle.
+the MAVLink vehicle through `ModeManager.drain_events`. Outside the modes, the context's
+state is changed only through `ModeManager` (autopilot/modes/manager.py).
 """
 from __future__ import annotations
 
@@ -137,6 +138,18 @@ class Mode(ABC):
 
     def exit(self) -> None:
         pass
+
+
+class TargetedMode(Mode):
+    """A mode that steers to a point the ground station gives (GUIDED).
+
+    The mode manager hands a new target to the current mode when it is one of these
+    (`ModeManager.set_target`); other modes keep it in the context for their next entry.
+    """
+
+    @abstractmethod
+    def set_target(self, nav: NavState, lat_deg: float, lon_deg: float) -> None:
+        """Steer to a new point from the present position (the caller checked it is valid)."""
 
 
 def distance_m(nav: NavState, north_m: float, east_m: float) -> float:

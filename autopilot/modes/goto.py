@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from autopilot.modes.base import GUIDED, HOLD, RTL, SEV_INFO, Mode, distance_m
+from autopilot.modes.base import GUIDED, HOLD, RTL, SEV_INFO, Mode, TargetedMode, distance_m
 from autopilot.types import NavState, RudderCommand, Waypoint
 
 
@@ -45,7 +45,7 @@ class _GoTo(Mode):
         return RudderCommand(angle_rad=out.rudder_cmd_rad, stamp_s=now_s)
 
 
-class Guided(_GoTo):
+class Guided(_GoTo, TargetedMode):
     """Go to the point of DO_REPOSITION / SET_POSITION_TARGET_GLOBAL_INT, then per config.
 
     With no target yet, holds the course the boat had at entry.

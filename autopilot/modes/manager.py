@@ -1,9 +1,17 @@
-"""Mode table, arming and mode switching (exit -> enter; enter re-seeds for bumplessness)."""
+"""Mode table, arming and mode switching (exit -> enter; enter re-seeds for bumplessness).
+
+The manager is the one door to the modes' shared state for everything outside the modes:
+the MAVLink vehicle arms, switches, gives targets, manual input, target speeds and mission
+changes through the methods here and reads the state through the read-only properties,
+so a rule such as "a new mission restarts AUTO" lives in one place.
+"""
 from __future__ import annotations
 
 import logging
+from typing import Any
 
-from autopilot.modes.base import HOLD, SEV_WARNING, Mode, ModeContext
+from autopilot.mission import MissionItem
+from autopilot.modes.base import AUTO, HOLD, SEV_WARNING, ManualInput, Mode, ModeContext, TargetedMode
 from autopilot.types import NavState, RudderCommand
 
 log = logging.getLogger(__name__)
@@ -63,6 +71,74 @@ class ModeManager:
 
     def disarm(self) -> None:
         self.armed = False
+
+    # -- inputs from the ground station ---------------------------------------------------
+    def set_target(self, lat_deg: float, lon_deg: float, nav: NavState | None) -> None:
+        """A go-to point: the current mode takes it now if it is a TargetedMode (and a
+        position is known); otherwise it waits in the context for a targeted mode's entry.
+
+        Args:
+            lat_deg, lon_deg: the point [deg], already checked valid by the caller.
+            nav: present position, or None.
+        """
+        self.ctx.guided_target = (lat_deg, lon_deg)
+        if isinstance(self.mode, TargetedMode) and nav is not None:
+            self.mode.set_target(nav, lat_deg, lon_deg)
+
+    def manual_input(self, steer: float, stamp_s: float) -> None:
+        """Pilot steering, -1 (port) .. +1 (starboard), received at stamp_s (control clock) [s]."""
+        self.ctx.manual = ManualInput(steer, stamp_s)
+
+    def set_target_speed(self, speed_mps: float | None) -> None:
+        """Target speed [m/s]; None = back to the configured cruise speed."""
+        self.ctx.target_speed_mps = self.ctx.config.cruise_speed_mps if speed_mps is None else speed_mps
+
+    def replace_mission(self, items: tuple[MissionItem, ...], nav: NavState | None) -> None:
+        """Install a complete uploaded mission; AUTO restarts on it from item 1, or HOLDs if
+        it cannot (e.g. the new mission is empty)."""
+        self.ctx.mission.replace(items)
+        self.ctx.mission_complete = False
+        if self.mode.number == AUTO:
+            ok, _why = self.set_mode(AUTO, nav)
+            if not ok:
+                self.set_mode(HOLD, nav)
+
+    def clear_mission(self, nav: NavState | None) -> None:
+        """Delete the mission (AUTO gives way to HOLD first)."""
+        if self.mode.number == AUTO:
+            self.set_mode(HOLD, nav)
+        self.ctx.mission.clear()
+        self.ctx.mission_complete = False
+
+    def set_mission_current(self, seq: int, nav: NavState | None) -> bool:
+        """Make seq the current item; AUTO re-plans from it (and keeps its old plan if it
+        cannot). Returns False, changing nothing, when the item does not exist."""
+        if not self.ctx.mission.set_current(seq):
+            return False
+        self.ctx.mission_complete = False
+        if self.mode.number == AUTO:
+            self.set_mode(AUTO, nav)
+        return True
+
+    def drain_events(self) -> list[tuple[str, Any]]:
+        """Take the queued ground-station events (("text", (severity, text)) / ("reached", seq))."""
+        events = list(self.ctx.events)
+        self.ctx.events.clear()
+        return events
+
+    # -- state for telemetry (read-only) ---------------------------------------------------
+    @property
+    def mission_complete(self) -> bool:
+        return self.ctx.mission_complete
+
+    @property
+    def target_speed_mps(self) -> float:
+        return self.ctx.target_speed_mps
+
+    @property
+    def last_output(self) -> Any:
+        """ControlOutput of the last controller step, None before the first."""
+        return self.ctx.last_output
 
     def step(self, nav: NavState | None, now_s: float, dt: float,
              rudder_applied_rad: float) -> RudderCommand:

@@ -1,0 +1,229 @@
+"""The link set: connections, sending, and the dispatch of received messages to handlers.
+
+One `Link` per connection string of `mavlink.links`, all served at once. Received
+messages go through one table from message id to handler (`Dispatch`), which the
+vehicle assembles from the protocol services; there is no if-chain on message types.
+Everything a peer sends that is not for us, garbled, or makes a handler fail is counted
+in the link's `LinkStats`, never raised.
+"""
+from __future__ import annotations
+
+import logging
+import struct
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Mapping
+
+from autopilot.clock import Clock
+from autopilot.configio import ConfigError
+from autopilot.links.mavlink.tlog import TlogWriter
+from autopilot.mavlink_wire import DIALECT_NAME, mavutil
+from autopilot.mavlink_wire import dialect as M
+
+log = logging.getLogger(__name__)
+
+COMPONENT_ID = 1            # MAV_COMP_ID_AUTOPILOT1
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """YAML section `mavlink:`."""
+
+    sysid: int = 1
+    # pymavlink connection strings: udpout:HOST:PORT towards a GCS (it hears us first),
+    # udpin:HOST:PORT to wait for GCSs, /dev/ttyUSB0,57600 (device,baud) for a radio.
+    links: tuple[str, ...] = ("udpout:127.0.0.1:14550",)
+    tlog: bool = True
+    mission_item_timeout_s: float = 0.5   # re-request an upload item after this silence
+    mission_max_retries: int = 5          # re-requests of one item before cancelling
+    max_mission_items: int = 500          # including the home slot
+    params_per_service: int = 20          # PARAM_VALUEs sent per service() while listing
+    max_messages_per_service: int = 500   # per link, so a flood cannot starve the loop
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 254:
+            raise ConfigError(f"mavlink.sysid={self.sysid}: expected 1..254")
+        if not self.links:
+            raise ConfigError("mavlink.links: at least one link")
+        if self.mission_item_timeout_s <= 0.0 or self.mission_max_retries < 1:
+            raise ConfigError("mavlink.mission_item_timeout_s > 0 and mission_max_retries >= 1")
+        if not 2 <= self.max_mission_items <= 65535:
+            raise ConfigError("mavlink.max_mission_items: expected 2..65535")
+
+
+@dataclass
+class LinkStats:
+    """Counters per link (sent out in SYS_STATUS errors_count1..2 summed over links)."""
+
+    rx: int = 0
+    tx: int = 0
+    bad_data: int = 0
+    not_for_us: int = 0
+    ignored: int = 0
+    handler_errors: int = 0
+    send_errors: int = 0
+    commands: int = 0
+    commands_unsupported: int = 0
+    gcs_heartbeats: int = 0
+
+
+@dataclass
+class Link:
+    """One MAVLink connection (per-link protocol state lives in the services, by `index`)."""
+
+    index: int
+    url: str
+    conn: Any                                  # pymavlink connection: .mav, recv_msg(), close()
+    stats: LinkStats
+    last_gcs_heartbeat_s: float | None = None  # link clock
+
+
+# A handler gets the link a message came on and the message (a pymavlink MAVLink_message).
+Handler = Callable[[Link, Any], None]
+Dispatch = Mapping[int, Handler]               # message id -> handler
+
+
+def connect(url: str, sysid: int) -> Any:
+    """Open one pymavlink connection as our system/component (MAVLink 2, our dialect).
+
+    Raises:
+        ConfigError: the connection string cannot be opened.
+    """
+    try:
+        kw: dict[str, Any] = {}
+        if "," in url and not url.startswith(("udp", "tcp")):     # /dev/ttyX,57600
+            url, baud = url.split(",", 1)
+            kw["baud"] = int(baud)
+        return mavutil.mavlink_connection(url, source_system=sysid, source_component=COMPONENT_ID,
+                                          dialect=DIALECT_NAME, autoreconnect=True, **kw)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"mavlink link {url!r}: {err}") from err
+
+
+class LinkSet:
+    """All links of the vehicle: send, broadcast, read-and-dispatch, close.
+
+    Args:
+        cfg: the `mavlink:` section (sysid, links, per-service bound).
+        clock: link clock (wall monotonic) for GCS heartbeat times.
+        tlog: where every packet in and out is logged, or None.
+        connect: connection factory (url, sysid) -> connection; tests pass in-memory pipes.
+    """
+
+    def __init__(self, cfg: MavlinkConfig, clock: Clock, tlog: TlogWriter | None,
+                 connect: Callable[[str, int], Any] = connect) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.tlog = tlog
+        self._links = [Link(i, url, connect(url, cfg.sysid), LinkStats()) for i, url in enumerate(cfg.links)]
+        self._closed = False
+
+    def __iter__(self) -> Iterator[Link]:
+        return iter(self._links)
+
+    def __getitem__(self, index: int) -> Link:
+        return self._links[index]
+
+    def __len__(self) -> int:
+        return len(self._links)
+
+    # -- out -------------------------------------------------------------------------------
+    def send(self, link: Link, msg: Any) -> None:
+        """Pack and send one message on one link; a failure is counted (send_errors)."""
+        try:
+            link.conn.mav.send(msg)
+            link.stats.tx += 1
+        except (OSError, ValueError, struct.error) as err:
+            link.stats.send_errors += 1
+            log.debug("send on %s failed: %s", link.url, err)
+            return
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+
+    def broadcast(self, msg: Any) -> None:
+        for link in self._links:
+            self.send(link, msg)
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Broadcast a STATUSTEXT (MAV_SEVERITY, at most 50 ASCII characters)."""
+        self.broadcast(M.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace")))
+
+    # -- in --------------------------------------------------------------------------------
+    def read(self, link: Link, dispatch: Dispatch) -> None:
+        """Read up to `max_messages_per_service` messages from one link and dispatch them."""
+        for _ in range(self.cfg.max_messages_per_service):
+            try:
+                msg = link.conn.recv_msg()
+            except Exception as err:   # noqa: BLE001  (any parser/socket failure is counted)
+                link.stats.bad_data += 1
+                log.debug("recv on %s: %s", link.url, err)
+                return
+            if msg is None:
+                return
+            mtype = msg.get_type()
+            if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
+                link.stats.bad_data += 1
+                continue
+            link.stats.rx += 1
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
+            if msg.get_srcSystem() == self.cfg.sysid and msg.get_srcComponent() == COMPONENT_ID:
+                link.stats.ignored += 1          # our own echo (multicast, loops)
+                continue
+            if not self.for_us(msg):
+                link.stats.not_for_us += 1
+                continue
+            handler = dispatch.get(msg.get_msgId())
+            if handler is None:
+                link.stats.ignored += 1
+                continue
+            try:
+                handler(link, msg)
+            except Exception:   # noqa: BLE001  (nothing a GCS sends may crash the vehicle)
+                link.stats.handler_errors += 1
+                log.exception("handling %s from %d/%d", mtype, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def for_us(self, msg: Any) -> bool:
+        """True when the message is addressed to us or broadcast (target 0 / no target)."""
+        ts = getattr(msg, "target_system", None)
+        if ts is None:
+            ts = getattr(msg, "target", None)          # MANUAL_CONTROL
+        if ts is not None and ts not in (0, self.cfg.sysid):
+            return False
+        tc = getattr(msg, "target_component", None)
+        return tc is None or tc in (0, COMPONENT_ID)
+
+    def on_heartbeat(self, link: Link, msg: Any) -> None:
+        """HEARTBEAT handler: remember when a ground station was last heard (link clock)."""
+        if msg.type == M.MAV_TYPE_GCS:
+            link.stats.gcs_heartbeats += 1
+            link.last_gcs_heartbeat_s = self.clock.now()
+
+    def last_gcs_heartbeat_s(self) -> float | None:
+        """Newest GCS heartbeat over all links [s, link clock] (for the GCS-loss failsafe)."""
+        seen = [link.last_gcs_heartbeat_s for link in self._links if link.last_gcs_heartbeat_s is not None]
+        return max(seen) if seen else None
+
+    # -- counters for SYS_STATUS ---------------------------------------------------------------
+    def total_bad_data(self) -> int:
+        return sum(link.stats.bad_data for link in self._links)
+
+    def total_handler_errors(self) -> int:
+        return sum(link.stats.handler_errors for link in self._links)
+
+    # -- life ------------------------------------------------------------------------------------
+    def flush(self) -> None:
+        if self.tlog is not None:
+            self.tlog.flush()
+
+    def close(self) -> None:
+        """Close every link and the .tlog (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        for link in self._links:
+            try:
+                link.conn.close()
+            except OSError:
+                pass
+        if self.tlog is not None:
+            self.tlog.close()

@@ -1,0 +1,309 @@
+"""Telemetry: one producer function per message, its default rate, and per-link schedules.
+
+A producer turns a `VehicleView` (a frozen snapshot of what telemetry may show) into zero
+or more dialect messages, so each is a pure function a test can call; an empty list means
+"nothing to say yet" (no position, no home, no controller output). `PRODUCERS` serves
+both the streams and REQUEST_MESSAGE; `DEFAULT_RATE_HZ` names the streamed messages and
+their rates, which SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change per link.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from autopilot.links.mavlink.link import Link, LinkSet
+from autopilot.mavlink_wire import dialect as M
+from autopilot.modes.base import AUTO, MANUAL
+from autopilot.types import NavState
+from autopilot.units import wrap_2pi, wrap_pi
+
+FIRMWARE_VERSION = (0, 1, 0, 0)     # major, minor, patch, FIRMWARE_VERSION_TYPE (0 = DEV)
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+MAX_RATE_HZ = 50.0                  # SET_MESSAGE_INTERVAL asks above this are capped
+HEARTBEAT_PERIOD_S = 1.0
+NO_MISSION_TOTAL = 65535            # MISSION_CURRENT.total without a mission (UINT16_MAX)
+# SYS_STATUS sensor bits: MAV_SYS_STATUS_SENSOR_GPS, _Z_ANGULAR_RATE... as ArduPilot Rover sets them
+_GPS, _YAW, _XY, _MOTORS = 0x20, 0x1000, 0x4000, 0x8000
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """What telemetry shows, taken at one instant (built by the vehicle, `MavlinkVehicle.view`)."""
+
+    sysid: int
+    time_boot_ms: int                       # control clock since start, wrapped to uint32
+    mode: int                               # custom_mode (Rover number)
+    autonomous: bool                        # the mode steers by itself (GUIDED_ENABLED)
+    armed: bool
+    nav: NavState | None                    # None = no position
+    position_deg: tuple[float, float] | None  # nav's lat, lon [deg] (None without nav or frame)
+    home: tuple[float, float, float] | None   # lat_deg, lon_deg, alt_m
+    home_local: tuple[float, float]         # home north_m, east_m in the local frame ((0, 0) unknown)
+    control: Any                            # ControlOutput of the last step, or None
+    target_speed_mps: float
+    rudder_command_rad: float
+    rudder_angle_max_rad: float
+    rudder_healthy: bool
+    mission_seq: int
+    mission_total: int                      # real items, home excluded
+    mission_state: int                      # MISSION_STATE
+    link_bad_data: int = 0                  # summed over links
+    link_handler_errors: int = 0
+    nav_bad_data: int = 0                   # position input: rejected + transport errors
+    nav_stale_events: int = 0
+
+
+Producer = Callable[[VehicleView], list[Any]]
+
+
+def heartbeat(v: VehicleView) -> list[Any]:
+    """HEARTBEAT: boat, ArduPilot dialect, Rover mode number and flags (docs/mavlink.md)."""
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if v.armed:
+        base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+    if v.mode == MANUAL:
+        base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    if v.autonomous:
+        base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if v.mode == AUTO:
+            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
+    status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
+    return [M.MAVLink_heartbeat_message(M.MAV_TYPE_SURFACE_BOAT, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                        base, v.mode, status, 3)]
+
+
+def autopilot_version(v: VehicleView) -> list[Any]:
+    major, minor, patch, kind = FIRMWARE_VERSION
+    sw = (major << 24) | (minor << 16) | (patch << 8) | kind
+    return [M.MAVLink_autopilot_version_message(CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                0, 0, v.sysid)]
+
+
+def sys_status(v: VehicleView) -> list[Any]:
+    """SYS_STATUS: sensor bits and health; errors_count1..4 = link bad data, handler errors,
+    position-input bad data, position-input stale events (a bad link shows as a number)."""
+    present = _GPS | _YAW | _XY | _MOTORS
+    enabled = present if v.armed else _GPS | _YAW | _MOTORS
+    health = 0
+    if v.nav is not None:
+        health |= _GPS | _YAW | _XY
+    if v.rudder_healthy:
+        health |= _MOTORS
+    return [M.MAVLink_sys_status_message(present, enabled, health, 0, 65535, -1, -1, 0, 0,
+                                         min(v.link_bad_data, 65535), min(v.link_handler_errors, 65535),
+                                         min(v.nav_bad_data, 65535), min(v.nav_stale_events, 65535))]
+
+
+def global_position_int(v: VehicleView) -> list[Any]:
+    """GLOBAL_POSITION_INT: lat/lon degE7, ground velocity N/E [cm/s] from SOG/COG, hdg [cdeg]."""
+    nav, pos = v.nav, v.position_deg
+    if nav is None or pos is None:
+        return []
+    vn = nav.sog_mps * math.cos(nav.cog_rad)
+    ve = nav.sog_mps * math.sin(nav.cog_rad)
+    hdg = int(round(math.degrees(wrap_2pi(nav.heading_rad)) * 100.0)) % 36000
+    return [M.MAVLink_global_position_int_message(v.time_boot_ms, int(round(pos[0] * 1e7)),
+                                                  int(round(pos[1] * 1e7)), 0, 0, int(vn * 100),
+                                                  int(ve * 100), 0, hdg)]
+
+
+def attitude(v: VehicleView) -> list[Any]:
+    """ATTITUDE: yaw = heading [rad, -pi..pi], yawspeed [rad/s]."""
+    if v.nav is None:
+        return []
+    return [M.MAVLink_attitude_message(v.time_boot_ms, 0.0, 0.0, wrap_pi(v.nav.heading_rad), 0.0, 0.0,
+                                       _finite(v.nav.yaw_rate_rad_s or 0.0))]
+
+
+def vfr_hud(v: VehicleView) -> list[Any]:
+    """VFR_HUD: speed through water (u) when known, else SOG; heading [deg]."""
+    nav = v.nav
+    if nav is None:
+        return []
+    speed = nav.u_mps if nav.u_mps is not None else nav.sog_mps
+    return [M.MAVLink_vfr_hud_message(speed, nav.sog_mps, int(math.degrees(wrap_2pi(nav.heading_rad))) % 360,
+                                      0, 0.0, 0.0)]
+
+
+def nav_controller_output(v: VehicleView) -> list[Any]:
+    """NAV_CONTROLLER_OUTPUT while armed in an autonomous mode: psi_d, bearing, distance, xte."""
+    out = v.control
+    if out is None or not (v.armed and v.autonomous):
+        return []
+    speed_err = v.target_speed_mps - (v.nav.sog_mps if v.nav else 0.0)
+    return [M.MAVLink_nav_controller_output_message(
+        0.0, 0.0, int(round(math.degrees(wrap_pi(out.psi_d_rad)))),
+        int(round(math.degrees(wrap_pi(out.target_bearing_rad)))),
+        int(min(max(out.wp_dist_m, 0.0), 65535.0)), 0.0, speed_err, out.cross_track_m)]
+
+
+def servo_output_raw(v: VehicleView) -> list[Any]:
+    """SERVO_OUTPUT_RAW: servo1 = 1500 +- 500 us over +- the rudder limit (ArduPilot steering)."""
+    frac = v.rudder_command_rad / v.rudder_angle_max_rad if v.rudder_angle_max_rad > 0 else 0.0
+    pwm = int(round(1500 + 500 * max(-1.0, min(1.0, frac))))
+    return [M.MAVLink_servo_output_raw_message((v.time_boot_ms * 1000) & 0xFFFFFFFF, 0, pwm, 0, 0, 0, 0, 0, 0, 0)]
+
+
+def home_position(v: VehicleView) -> list[Any]:
+    """HOME_POSITION once home is known (first fix or DO_SET_HOME)."""
+    if v.home is None:
+        return []
+    lat, lon, alt = v.home
+    x, y = v.home_local
+    return [M.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
+                                            x, y, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)]
+
+
+def mission_current(v: VehicleView) -> list[Any]:
+    """MISSION_CURRENT: seq, total (65535 = no mission), mission_state, mission_mode."""
+    total = v.mission_total if v.mission_total else NO_MISSION_TOTAL
+    return [M.MAVLink_mission_current_message(v.mission_seq, total, v.mission_state,
+                                              1 if v.mode == AUTO else 2)]
+
+
+def named_value_float(v: VehicleView) -> list[Any]:
+    """Controller internals for plotting [deg, deg/s, deg/s^2]: psi_d, r_hat, f_hat."""
+    out = v.control
+    if out is None:
+        return []
+    t = v.time_boot_ms
+    return [M.MAVLink_named_value_float_message(t, b"psi_d_deg", math.degrees(out.psi_d_rad)),
+            M.MAVLink_named_value_float_message(t, b"r_hat_dps", math.degrees(out.r_hat_rad_s)),
+            M.MAVLink_named_value_float_message(t, b"f_hat_dps2", math.degrees(out.f_hat_rad_s2))]
+
+
+def system_time(v: VehicleView) -> list[Any]:
+    return [M.MAVLink_system_time_message(0, v.time_boot_ms)]
+
+
+# Every message we can send on request (REQUEST_MESSAGE) or on a schedule.
+PRODUCERS: dict[int, Producer] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: heartbeat,
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
+    M.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int,
+    M.MAVLINK_MSG_ID_ATTITUDE: attitude,
+    M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
+    M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: nav_controller_output,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: servo_output_raw,
+    M.MAVLINK_MSG_ID_HOME_POSITION: home_position,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: mission_current,
+    M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: named_value_float,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
+}
+# Streamed messages and their default rates [Hz] per link (0 = only on request); the
+# heartbeat has its own 1 Hz broadcast. Halve for a radio.
+DEFAULT_RATE_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 4.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 4.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 2.0,
+    M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: 2.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 2.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 2.0,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 0.0,
+}
+# REQUEST_DATA_STREAM groups (ArduPilot SRn_ contents, restricted to what we produce).
+STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT,
+                                        M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT),
+    M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
+    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_SYSTEM_TIME),
+}
+
+
+def _finite(v: float, default: float = 0.0) -> float:
+    return v if isinstance(v, (int, float)) and math.isfinite(v) else default
+
+
+class Telemetry:
+    """Per-link stream schedules on the link clock, the heartbeat, and REQUEST_MESSAGE.
+
+    Args:
+        links: the link set. view: builds a VehicleView of the present instant.
+    """
+
+    def __init__(self, links: LinkSet, view: Callable[[], VehicleView]) -> None:
+        self._links = links
+        self._view = view
+        self._rates_hz = [dict(DEFAULT_RATE_HZ) for _ in links]
+        self._next_due_s: list[dict[int, float]] = [{} for _ in links]
+        self._next_heartbeat_s = 0.0
+
+    def handlers(self) -> dict[int, Callable[[Link, Any], None]]:
+        return {M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: self.on_request_data_stream}
+
+    @staticmethod
+    def producible(msg_id: int) -> bool:
+        return msg_id in PRODUCERS
+
+    def produce(self, msg_id: int) -> list[Any]:
+        """Messages for one id now (empty when there is nothing to send or no producer)."""
+        producer = PRODUCERS.get(msg_id)
+        return producer(self._view()) if producer is not None else []
+
+    def send_due(self, now_s: float) -> None:
+        """Heartbeat at 1 Hz, then every stream whose time has come, per link (link clock [s])."""
+        view: VehicleView | None = None
+        if now_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
+            view = self._view()
+            for msg in heartbeat(view):
+                self._links.broadcast(msg)
+        for link in self._links:
+            next_due = self._next_due_s[link.index]
+            for msg_id, rate in self._rates_hz[link.index].items():
+                if rate <= 0.0:
+                    continue
+                due = next_due.get(msg_id, 0.0)
+                if now_s < due:
+                    continue
+                # keep the phase; after a stall, restart from now rather than bursting
+                next_due[msg_id] = max(due + 1.0 / rate, now_s) if due else now_s + 1.0 / rate
+                view = view or self._view()
+                for msg in PRODUCERS[msg_id](view):
+                    self._links.send(link, msg)
+
+    # -- rates -----------------------------------------------------------------------------
+    def set_interval(self, link: Link, msg_id: int, interval_us: float) -> bool:
+        """SET_MESSAGE_INTERVAL on one link: >0 us, 0 = default, <0 = off; False if not streamed."""
+        if msg_id not in DEFAULT_RATE_HZ:
+            return False
+        if interval_us < 0:
+            rate = 0.0
+        elif interval_us == 0:
+            rate = DEFAULT_RATE_HZ[msg_id]
+        else:
+            rate = min(1e6 / interval_us, MAX_RATE_HZ)
+        self._set_rate(link, msg_id, rate)
+        return True
+
+    def interval_us(self, link: Link, msg_id: int) -> int | None:
+        """GET_MESSAGE_INTERVAL: the interval [us] on this link, -1 = off, None if not streamed."""
+        if msg_id not in DEFAULT_RATE_HZ:
+            return None
+        rate = self._rates_hz[link.index].get(msg_id, 0.0)
+        return int(1e6 / rate) if rate > 0 else -1
+
+    def on_request_data_stream(self, link: Link, msg: Any) -> None:
+        """REQUEST_DATA_STREAM: set the rate of one ArduPilot stream group (or all)."""
+        if msg.req_stream_id == M.MAV_DATA_STREAM_ALL:
+            ids = tuple(i for group in STREAM_GROUPS.values() for i in group)
+        else:
+            ids = STREAM_GROUPS.get(msg.req_stream_id, ())
+        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for i in ids:
+            self._set_rate(link, i, rate)
+
+    def _set_rate(self, link: Link, msg_id: int, rate_hz: float) -> None:
+        self._rates_hz[link.index][msg_id] = rate_hz
+        self._next_due_s[link.index].pop(msg_id, None)
