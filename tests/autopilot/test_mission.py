@@ -6,9 +6,10 @@ import math
 
 import pytest
 
-from autopilot.mission import (MISSION_ACCEPTED, MISSION_INVALID_PARAM2, MISSION_INVALID_PARAM5_X,
-                               MISSION_OPERATION_CANCELLED, MISSION_UNSUPPORTED_FRAME, MissionItem,
-                               MissionStore, MissionUpload, validate_item)
+from autopilot.mission import (CMD_DO_CHANGE_SPEED, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_WAYPOINT,
+                               MISSION_ACCEPTED, MISSION_INVALID_PARAM2, MISSION_INVALID_PARAM5_X,
+                               MISSION_OPERATION_CANCELLED, MISSION_UNSUPPORTED_FRAME, POSITIONAL_COMMANDS,
+                               SUPPORTED_COMMANDS, MissionItem, MissionStore, MissionUpload, validate_item)
 
 
 def wp(lat=59.9, lon=10.7, frame=3, p2=0.0, p4=math.nan, command=16) -> MissionItem:
@@ -97,3 +98,20 @@ def test_item_json_round_trip():
     data = json.loads(json.dumps(item.to_json()))
     assert data["param4"] is None
     assert MissionItem.from_json(data).same_as(item)
+
+
+def test_core_command_numbers_are_the_dialects():
+    """The core's own mission command numbers (mission.py) equal MAV_CMD of the link's dialect."""
+    from autopilot.mavlink_wire import dialect as M
+
+    assert (CMD_NAV_WAYPOINT, CMD_NAV_RETURN_TO_LAUNCH, CMD_DO_CHANGE_SPEED) == \
+        (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_CHANGE_SPEED)
+    assert SUPPORTED_COMMANDS == {M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                                  M.MAV_CMD_DO_CHANGE_SPEED}
+    assert POSITIONAL_COMMANDS == {M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TURNS,
+                                   M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_TAKEOFF,
+                                   M.MAV_CMD_NAV_LOITER_TO_ALT, M.MAV_CMD_NAV_SPLINE_WAYPOINT}
+    assert (MISSION_ACCEPTED, MISSION_INVALID_PARAM2, MISSION_INVALID_PARAM5_X, MISSION_OPERATION_CANCELLED,
+            MISSION_UNSUPPORTED_FRAME) == (M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_INVALID_PARAM2,
+                                           M.MAV_MISSION_INVALID_PARAM5_X, M.MAV_MISSION_OPERATION_CANCELLED,
+                                           M.MAV_MISSION_UNSUPPORTED_FRAME)

@@ -85,9 +85,9 @@ def mission_start(v: MavlinkVehicle, c: Command) -> Outcome:
 
 def do_set_mission_current(v: MavlinkVehicle, c: Command) -> Outcome:
     seq = _as_int(c.params[0], -1)
-    if seq != -1 and not v.missions.set_current(seq):
+    if seq != -1 and not v.mission_protocol.set_current(seq):
         return M.MAV_RESULT_DENIED
-    return M.MAV_RESULT_ACCEPTED, v.missions.send_current
+    return M.MAV_RESULT_ACCEPTED, v.mission_protocol.send_current
 
 
 def request_message(v: MavlinkVehicle, c: Command) -> Outcome:

@@ -100,6 +100,7 @@ class MavlinkVehicle:
         self.cfg = cfg
         self.manager = manager
         self.mission = mission
+        self.params = params
         self.nav = nav
         self.rudder = rudder
         self.clock = link_clock
@@ -110,14 +111,14 @@ class MavlinkVehicle:
         self.links = LinkSet(cfg, link_clock, tlog, connect)
         self.modes = ModeControl(manager, self.links, self.now_nav, control_clock.now)
         self.telemetry = Telemetry(self.links, self.view)
-        self.missions = MissionProtocol(cfg, self.links, mission, self.modes, link_clock, self.view)
+        self.mission_protocol = MissionProtocol(cfg, self.links, mission, self.modes, link_clock, self.view)
         self.param_protocol = ParamProtocol(params, self.links, cfg.params_per_service)
         self.commands = CommandService(self, self.links)
         self.dispatch: Dispatch = merge_handlers(
             {M.MAVLINK_MSG_ID_HEARTBEAT: self.links.on_heartbeat,
              M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
              M.MAVLINK_MSG_ID_PING: self._on_ping},
-            self.commands.handlers(), self.missions.handlers(), self.param_protocol.handlers(),
+            self.commands.handlers(), self.mission_protocol.handlers(), self.param_protocol.handlers(),
             self.telemetry.handlers(), self.modes.handlers())
 
     # -- the loop's one call -----------------------------------------------------------------
@@ -126,7 +127,7 @@ class MavlinkVehicle:
         now = self.clock.now()
         for link in self.links:
             self.links.read(link, self.dispatch)
-        self.missions.poll(now)
+        self.mission_protocol.poll(now)
         self._drain_events()
         self.param_protocol.stream()
         self.telemetry.send_due(now)
@@ -188,7 +189,7 @@ class MavlinkVehicle:
                 self.links.statustext(*payload)
             elif kind == "reached":
                 self.links.broadcast(M.MAVLink_mission_item_reached_message(payload))
-        self.missions.send_current_if_changed(*self._mission_status())
+        self.mission_protocol.send_current_if_changed(*self._mission_status())
 
     def _on_timesync(self, link: Link, msg: Any) -> None:
         if msg.tc1 == 0:           # a request: answer with our time [ns, control clock]

@@ -9,7 +9,7 @@ from autopilot.control.path_controller import PathController, controller_config
 from autopilot.geo import LocalFrame
 from autopilot.mission import MissionItem, MissionStore
 from autopilot.modes.auto import Auto, build_segment
-from autopilot.modes.base import AUTO, GUIDED, HOLD, MANUAL, RTL, ManualInput, ModeContext, ModesConfig
+from autopilot.modes.base import AUTO, GUIDED, HOLD, MANUAL, RTL, ModeContext, ModesConfig, TargetedMode
 from autopilot.modes.goto import Guided, Rtl
 from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
@@ -59,7 +59,7 @@ def test_hold_and_manual(vehicle):
     assert mgr.arm(nav_at(0, 0))[0]
     assert mgr.step(None, 1.0, 0.1, 0.2).angle_rad == 0.0
     assert mgr.set_mode(MANUAL, None)[0]
-    ctx.manual = ManualInput(0.5, 1.0)
+    mgr.manual_input(0.5, 1.0)
     assert mgr.step(None, 1.5, 0.1, 0.0).angle_rad == pytest.approx(math.radians(35.0) * 0.5)
     assert mgr.step(None, 2.6, 0.1, 0.0).angle_rad == 0.0            # input older than 1 s
 
@@ -115,7 +115,8 @@ def test_switch_is_bumpless_seed(vehicle):
 def test_guided_goes_to_target_then_stops(vehicle):
     mgr, ctx, _, _ = vehicle
     lat, lon = FRAME.to_geodetic(300, 0)
-    ctx.guided_target = (lat, lon)
+    mgr.set_target(lat, lon, nav_at(0, 0))          # in HOLD: kept for GUIDED's entry
+    assert ctx.guided_target == (lat, lon)
     assert mgr.arm(nav_at(0, 0))[0]
     assert mgr.set_mode(GUIDED, nav_at(0, 0))[0]
     t = 0.0
@@ -143,3 +144,93 @@ def test_auto_on_first_waypoint_reports_it(vehicle):
     assert mgr.arm(nav_at(100, 0))[0]
     assert mgr.set_mode(AUTO, nav_at(100, 0))[0]
     assert events(ctx, "reached") == [1] and mission.current_seq == 2
+
+
+def test_guided_is_the_targeted_mode():
+    targeted = [cls.__name__ for cls in (Manual, Hold, Auto, Guided, Rtl) if issubclass(cls, TargetedMode)]
+    assert targeted == ["Guided"]
+
+
+def test_set_target_in_guided_replans_from_the_present_position(vehicle):
+    mgr, ctx, _, ctl = vehicle
+    assert mgr.arm(nav_at(0, 0))[0]
+    assert mgr.set_mode(GUIDED, nav_at(0, 0))[0]              # no target yet: holds the course
+    resets = len(ctl.resets)
+    mgr.set_target(*FRAME.to_geodetic(0, 300), nav_at(10, 0))
+    assert len(ctl.resets) == resets + 1
+    out = None
+    for k in range(3):
+        mgr.step(nav_at(10, 0, t=0.1 * (k + 1)), 0.1 * (k + 1), 0.1, 0.0)
+        out = ctx.last_output
+    assert math.degrees(out.target_bearing_rad) == pytest.approx(90.0 + math.degrees(math.atan2(10, 300)), abs=0.5)
+    assert mgr.mode.number == GUIDED
+
+
+def test_set_target_without_position_only_stores_it(vehicle):
+    mgr, ctx, _, ctl = vehicle
+    assert mgr.set_mode(GUIDED, nav_at(0, 0))[0]
+    resets = len(ctl.resets)
+    mgr.set_target(59.91, 10.71, None)
+    assert ctx.guided_target == (59.91, 10.71) and len(ctl.resets) == resets
+
+
+def test_target_speed_and_back_to_cruise(vehicle):
+    mgr, ctx, _, _ = vehicle
+    mgr.set_target_speed(2.5)
+    assert mgr.target_speed_mps == ctx.target_speed_mps == 2.5
+    mgr.set_target_speed(None)
+    assert mgr.target_speed_mps == ModesConfig().cruise_speed_mps == 5.0
+
+
+def test_replace_mission_restarts_auto_from_item_1(vehicle):
+    mgr, ctx, mission, _ = vehicle
+    mission.replace((item_at(0, 0), item_at(100, 0), item_at(200, 0)))
+    assert mgr.arm(nav_at(-50, 0))[0] and mgr.set_mode(AUTO, nav_at(-50, 0))[0]
+    mission.set_current(2)
+    ctx.mission_complete = True
+    changes = mgr.mode_changes
+    mgr.replace_mission((item_at(0, 0), item_at(0, 400), item_at(400, 400)), nav_at(-50, 0))
+    assert mgr.mode.number == AUTO and mgr.mode_changes == changes + 1
+    assert mission.current_seq == 1 and not mgr.mission_complete
+
+
+def test_replace_mission_with_nothing_to_fly_gives_hold(vehicle):
+    mgr, _, mission, _ = vehicle
+    mission.replace((item_at(0, 0), item_at(100, 0)))
+    assert mgr.set_mode(AUTO, nav_at(-50, 0))[0]
+    mgr.replace_mission((), nav_at(-50, 0))
+    assert mgr.mode.number == HOLD and mission.count == 0
+
+
+def test_replace_mission_outside_auto_keeps_the_mode(vehicle):
+    mgr, _, mission, _ = vehicle
+    mgr.replace_mission((item_at(0, 0), item_at(100, 0)), nav_at(0, 0))
+    assert mgr.mode.number == HOLD and mission.current_seq == 1
+
+
+def test_clear_mission_leaves_auto(vehicle):
+    mgr, ctx, mission, _ = vehicle
+    mission.replace((item_at(0, 0), item_at(100, 0)))
+    assert mgr.set_mode(AUTO, nav_at(-50, 0))[0]
+    ctx.mission_complete = True
+    mgr.clear_mission(nav_at(-50, 0))
+    assert mgr.mode.number == HOLD and mission.count == 0 and not mgr.mission_complete
+
+
+def test_set_mission_current_replans_auto_and_refuses_missing_items(vehicle):
+    mgr, ctx, mission, _ = vehicle
+    mission.replace((item_at(0, 0), item_at(100, 0), item_at(200, 0), item_at(300, 0)))
+    assert mgr.set_mode(AUTO, nav_at(-50, 0))[0]
+    changes = mgr.mode_changes
+    assert mgr.set_mission_current(3, nav_at(-50, 0))
+    assert mission.current_seq == 3 and mgr.mode_changes == changes + 1 and mgr.mode.active_seq == 3
+    assert not mgr.set_mission_current(9, nav_at(-50, 0))
+    assert mission.current_seq == 3 and mgr.mode_changes == changes + 1
+
+
+def test_drain_events_hands_out_each_event_once(vehicle):
+    mgr, ctx, _, _ = vehicle
+    ctx.text(4, "one")
+    ctx.reached(2)
+    assert mgr.drain_events() == [("text", (4, "one")), ("reached", 2)]
+    assert mgr.drain_events() == []
