@@ -172,3 +172,14 @@ def test_real_udp_link_through_the_default_connection_factory():
         vehicle.close()
         gcs.close()
 
+
+
+def test_a_failing_send_is_counted_not_raised(bench):
+    class DeadSocket:
+        def send(self, msg):
+            raise OSError("network is unreachable")
+
+    bench.vehicle.links[0].conn.mav = DeadSocket()
+    bench.vehicle.service()                              # heartbeat and the first streams
+    stats = bench.vehicle.links[0].stats
+    assert stats.tx == 0 and stats.send_errors >= 5
