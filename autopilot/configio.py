@@ -8,6 +8,7 @@ a missing key takes the dataclass default.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 import typing
@@ -148,8 +149,6 @@ def load_dataclass(cls: type[T], path: str | Path, section: str | None = None) -
 
 def replace_dotted(data: dict[str, Any], dotted_key: str, value: Any) -> dict[str, Any]:
     """Return a deep copy of the nested mapping with `a.b.c` set to value (for --set)."""
-    import copy
-
     out = copy.deepcopy(data)
     node = out
     parts = dotted_key.split(".")
@@ -162,6 +161,22 @@ def replace_dotted(data: dict[str, Any], dotted_key: str, value: Any) -> dict[st
             raise ConfigError(f"--set {dotted_key}: {part} is not a section")
         node = nxt
     node[parts[-1]] = value
+    return out
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Return base with over laid on top, recursively for nested mappings (deep copies).
+
+    A key of `over` replaces the same key of `base`, except that two mappings merge key by
+    key; neither argument is modified (presets under a `controller:` section, a scenario's
+    section over a base config, --set overrides over a scenario).
+    """
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
     return out
 
 

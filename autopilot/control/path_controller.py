@@ -9,10 +9,10 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Sequence
 
-from autopilot.configio import ConfigError, from_mapping
+from autopilot.configio import ConfigError, deep_merge, from_mapping
 from autopilot.control.heading import AdrcHeadingController, HeadingOutput, PidHeadingController
 from autopilot.control.params import HeadingParams
-from autopilot.control.presets import PRESETS, deep_merge
+from autopilot.control.presets import PRESETS
 from autopilot.guidance.backstepping import BacksteppingGuidance, GuidanceOutput
 from autopilot.guidance.ilos import IlosGuidance
 from autopilot.guidance.params import GuidanceParams
@@ -50,6 +50,25 @@ def controller_config(data: dict[str, Any] | None = None, where: str = "controll
     merged = deep_merge(PRESETS.get(preset, {}), data)
     merged["preset"] = preset
     return from_mapping(ControllerConfig, merged, where)
+
+
+def _path(cfg: ControllerConfig, waypoints: Sequence[Waypoint]) -> Path:
+    g = cfg.guidance
+    return Path(waypoints, g.acceptance_radius_m, g.wheel_over_turn_radius_m)
+
+
+def acceptance_radii_m(cfg: ControllerConfig, waypoints: Sequence[Waypoint]) -> tuple[float, ...]:
+    """The circle of acceptance of each waypoint [m], as PathController sizes them.
+
+    A waypoint's own `acceptance_m`, else the wheel-over distance of its turn when
+    `guidance.wheel_over_turn_radius_m` > 0, never less than `guidance.acceptance_radius_m`
+    (docs/controller.md). Index i is waypoint i; index 0 (the path start) is never reached.
+    For code outside the controller that must agree with it (hil's scoring of straights).
+
+    Raises:
+        ValueError: fewer than two waypoints or a zero-length leg.
+    """
+    return _path(cfg, waypoints).radii_m
 
 
 @dataclass(frozen=True)
@@ -120,8 +139,7 @@ class PathController:
         self.guidance.reset(nav.sideslip_rad)
 
     def _make_path(self, waypoints: Sequence[Waypoint]) -> Path:
-        g = self.cfg.guidance
-        return Path(waypoints, g.acceptance_radius_m, g.wheel_over_turn_radius_m)
+        return _path(self.cfg, waypoints)
 
     def _advance(self, nav: NavState) -> tuple[int, ...]:
         assert self.path is not None

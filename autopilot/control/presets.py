@@ -6,8 +6,9 @@ choice named in the comment (docs/controller.md, docs/results.md).
 """
 from __future__ import annotations
 
-import copy
 from typing import Any
+
+from autopilot.configio import deep_merge  # noqa: F401  (path_controller takes it from here)
 
 PAPER: dict[str, Any] = {
     "guidance": {
@@ -83,13 +84,3 @@ DEFAULT: dict[str, Any] = {
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "default": DEFAULT}
 
-
-def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """Return base with over laid on top, recursively for nested mappings (copies)."""
-    out = copy.deepcopy(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = deep_merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
