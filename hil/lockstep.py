@@ -8,35 +8,20 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from autopilot.clock import ManualClock
-from autopilot.control.path_controller import ControllerConfig, PathController, controller_config
+from autopilot.configio import deep_merge
+from autopilot.control.path_controller import PathController, controller_config
 from autopilot.types import Waypoint
 from autopilot.units import wrap_pi
 from hil.scenario import Scenario
+from hil.track import TRACK_COLUMNS, RunResult, true_disturbance
 from sim_bridge.scenario import build_simulator, sense
 
 log = logging.getLogger(__name__)
-
-TRACK_COLUMNS = ("t_s", "north_m", "east_m", "heading_deg", "psi_d_deg", "rudder_cmd_deg",
-                 "rudder_deg", "y_e_m", "r_deg_s", "r_hat_deg_s", "f_rad_s2", "f_hat_rad_s2",
-                 "active_index", "u_mps", "v_mps", "sog_mps", "saturated")
-
-
-@dataclass
-class RunResult:
-    scenario: Scenario
-    controller: ControllerConfig
-    track: dict[str, np.ndarray]
-    wall_time_s: float
-    waypoints_reached: int
-    finished: bool
-    vessel_length_m: float
-    controller_rate_limited_fraction: float
 
 
 def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None = None) -> RunResult:
@@ -47,8 +32,6 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     Returns:
         The time series and summary (scored by hil.metrics).
     """
-    from autopilot.control.presets import deep_merge
-
     rng = np.random.default_rng(scenario.seed)
     cfg = controller_config(deep_merge(scenario.controller, controller_overrides or {}),
                             f"{scenario.name}: controller")
@@ -56,8 +39,7 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     ctl = PathController(cfg)
     ctl.set_path([Waypoint(n, e) for n, e in scenario.waypoints], active_index=1)
     clock = ManualClock(0.0)
-    k_over_t = cfg.heading.b0_per_s2
-    t_design = cfg.heading.nomoto_time_constant_s
+    h = cfg.heading
     substeps = int(round(scenario.controller_period_s / scenario.plant_step_s))
     dt_c = substeps * scenario.plant_step_s
 
@@ -80,7 +62,8 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
         rate_limited += out.saturated
         steps += 1
         s = sim.state
-        f_true = sim.yaw_accel_rad_s2 + s.r_rad_s / t_design - k_over_t * sim.rudder_angle_rad
+        f_true = true_disturbance(sim.yaw_accel_rad_s2, s.r_rad_s, sim.rudder_angle_rad,
+                                  gain_per_s=h.nomoto_gain_per_s, time_constant_s=h.nomoto_time_constant_s)
         rows.append((clock.now(), s.north_m, s.east_m, math.degrees(wrap_pi(s.psi_rad)),
                      math.degrees(out.psi_d_rad), math.degrees(cmd), math.degrees(sim.rudder_angle_rad),
                      out.cross_track_m, math.degrees(s.r_rad_s), math.degrees(out.r_hat_rad_s),

@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.guidance.path import Path
+from autopilot.control.path_controller import acceptance_radii_m
 from autopilot.types import Waypoint
 from autopilot.units import wrap_pi
-from hil.lockstep import RunResult
+from hil.track import RunResult
 
 
 def _turn_signs(waypoints: tuple[tuple[float, float], ...]) -> dict[int, float]:
@@ -56,7 +56,8 @@ def score(result: RunResult) -> dict[str, Any]:
     g = cfg.guidance
     speed = float(np.median(tr["sog_mps"]))
     horizon_m = g.prediction_steps * g.prediction_step_s * speed if g.law == "backstepping" else 0.0
-    path = Path([Waypoint(n, e) for n, e in wps], g.acceptance_radius_m, g.wheel_over_turn_radius_m)
+    # the controller's own circles: its turn starts there (docs/architecture.md, hil row)
+    radii_m = acceptance_radii_m(cfg, [Waypoint(n, e) for n, e in wps])
     straight = np.zeros(len(t), dtype=bool)
     legs_scored = 0
     for i in range(1, len(wps)):
@@ -68,7 +69,7 @@ def score(result: RunResult) -> dict[str, Any]:
             continue
         n_end, e_end = wps[i]
         dist_to_go = np.hypot(tr["north_m"][sel] - n_end, tr["east_m"][sel] - e_end)
-        radius = path.radius(i) if g.switching != "normal_line" else 0.0
+        radius = radii_m[i] if g.switching != "normal_line" else 0.0
         if i == len(wps) - 1:
             keep = sel >= acq[0]            # last leg: straight to the end of the run
         else:

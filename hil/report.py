@@ -11,7 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from hil.lockstep import TRACK_COLUMNS, RunResult  # noqa: E402
+from hil.track import TRACK_COLUMNS, RunResult  # noqa: E402
 
 
 def write_track_csv(result: RunResult, path: Path) -> None:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from autopilot.control.path_controller import controller_config
-from hil.lockstep import TRACK_COLUMNS, RunResult
+from hil.track import TRACK_COLUMNS, RunResult
 from hil.metrics import score
 from hil.scenario import Scenario
 
