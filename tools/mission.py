@@ -12,7 +12,8 @@ uses %f, ~0.1 m). NaN (`null` in a .plan) survives both formats.
 
 URLs are pymavlink connection strings; the default vehicle config sends to
 udp 14550, so `udpin:127.0.0.1:14550` listens for it (udpout:127.0.0.1:14551 reaches its
-second link).
+second link). Upload and download are hil.gcs.GroundStation's (the project's one
+ground-station client; its rule for item 0 and `current`: docs/mavlink.md).
 """
 from __future__ import annotations
 
@@ -20,14 +21,14 @@ import argparse
 import json
 import math
 import sys
-import time
 from pathlib import Path
+from typing import Any
 
 from pymavlink import mavwp
-from autopilot.mavlink_wire import mavutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from autopilot.mission import FRAME_GLOBAL, GLOBAL_FRAMES, MissionItem
+from autopilot.mission import FRAME_GLOBAL, GLOBAL_FRAMES, MissionItem  # noqa: E402
+from hil.gcs import GcsError, GroundStation, mission_item, upload_current_flag  # noqa: E402
 
 
 class MissionFileError(Exception):
@@ -112,7 +113,7 @@ def save_waypoints(path: Path, items: list[MissionItem]) -> None:
         scale = it.frame in GLOBAL_FRAMES
         lat = f"{it.x * 1e-7:.8f}" if scale else str(it.x)
         lon = f"{it.y * 1e-7:.8f}" if scale else str(it.y)
-        fields = [str(seq), "1" if seq == 0 else "0", str(it.frame), str(it.command),
+        fields = [str(seq), str(upload_current_flag(seq)), str(it.frame), str(it.command),
                   *(repr(float(v)) if not math.isnan(v) else "nan"
                     for v in (it.param1, it.param2, it.param3, it.param4)),
                   lat, lon, f"{it.z:.6f}" if not math.isnan(it.z) else "nan", str(it.autocontinue)]
@@ -137,57 +138,38 @@ def save(path: Path, items: list[MissionItem]) -> None:
         raise MissionFileError(f"{path}: unknown format (expected .plan or .waypoints)")
 
 
-def connect(url: str, timeout_s: float):
-    conn = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="ardupilotmega")
-    hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=timeout_s,
-                         condition="HEARTBEAT.get_srcComponent() == 1")
-    if hb is None:
-        conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=timeout_s)
-    if hb is None:
-        raise MissionFileError(f"{url}: no vehicle heartbeat")
-    return conn, hb.get_srcSystem()
+def to_message(item: MissionItem) -> Any:
+    """A MissionItem as the MISSION_ITEM_INT the ground station uploads."""
+    return mission_item(item.command, item.frame, (item.param1, item.param2, item.param3, item.param4),
+                        item.x, item.y, item.z, item.autocontinue)
 
 
-def upload(conn, sysid: int, items: list[MissionItem], timeout_s: float = 10.0) -> int:
-    """MISSION_COUNT, answer each request; returns the MISSION_ACK result (0 = accepted)."""
-    conn.mav.mission_count_send(sysid, 1, len(items), 0)
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
-                            timeout=1.0)
-        if m is None:
-            continue
-        if m.get_type() == "MISSION_ACK":
-            return m.type
-        if not 0 <= m.seq < len(items):
-            continue
-        it = items[m.seq]
-        conn.mav.mission_item_int_send(sysid, 1, m.seq, it.frame, it.command, 1 if m.seq == 1 else 0,
-                                       it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                                       it.x, it.y, it.z, 0)
-    raise MissionFileError("upload timed out")
+def from_message(m: Any) -> MissionItem:
+    """A downloaded MISSION_ITEM_INT as a MissionItem."""
+    return MissionItem(m.command, m.frame, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z,
+                       m.autocontinue)
 
 
-def download(conn, sysid: int, timeout_s: float = 10.0) -> list[MissionItem]:
-    conn.mav.mission_request_list_send(sysid, 1, 0)
-    cnt = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=3.0)
-    if cnt is None:
-        raise MissionFileError("no MISSION_COUNT")
-    out = []
-    for seq in range(cnt.count):
-        for _ in range(5):
-            conn.mav.mission_request_int_send(sysid, 1, seq, 0)
-            m = conn.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=1.0,
-                                condition=f"MISSION_ITEM_INT.seq == {seq}")
-            if m is not None:
-                out.append(MissionItem(m.command, m.frame, m.param1, m.param2, m.param3, m.param4,
-                                       m.x, m.y, m.z, m.autocontinue))
-                break
-        else:
-            raise MissionFileError(f"item {seq} not received")
-    conn.mav.mission_ack_send(sysid, 1, 0, 0)
-    return out
+def upload(url: str, items: list[MissionItem], timeout_s: float) -> int:
+    """Wait for the vehicle on url, upload [home, items...]; the MISSION_ACK result (0 = accepted).
+
+    Raises:
+        GcsError: no vehicle, or the upload did not finish within timeout_s.
+    """
+    with GroundStation(url) as gcs:
+        gcs.wait_heartbeat(timeout_s)
+        return gcs.upload_mission([to_message(it) for it in items], timeout_s)
+
+
+def download(url: str, timeout_s: float) -> list[MissionItem]:
+    """Wait for the vehicle on url and download its mission [home, items...].
+
+    Raises:
+        GcsError: no vehicle, or a request not answered.
+    """
+    with GroundStation(url) as gcs:
+        gcs.wait_heartbeat(timeout_s)
+        return [from_message(m) for m in gcs.download_mission()]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -212,16 +194,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{args.a} -> {args.b}: home + {len(items) - 1} items")
         elif args.cmd == "upload":
             items = load(Path(args.file))
-            conn, sysid = connect(args.to, args.timeout_s)
-            result = upload(conn, sysid, items, args.timeout_s)
+            result = upload(args.to, items, args.timeout_s)
             print(f"upload: {len(items)} items, MISSION_ACK {result}")
             return 0 if result == 0 else 1
         else:
-            conn, sysid = connect(args.src, args.timeout_s)
-            items = download(conn, sysid, args.timeout_s)
+            items = download(args.src, args.timeout_s)
             save(Path(args.file), items)
             print(f"download: {len(items)} items -> {args.file}")
-    except MissionFileError as err:
+    except (MissionFileError, GcsError) as err:
         print(f"mission: {err}", file=sys.stderr)
         return 1
     return 0

@@ -24,8 +24,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
-from vehicle_harness import (HOME, Client, Feeder, VehicleProcess, download, free_udp_port,  # noqa: E402
-                             offset)
+from vehicle_harness import HOME, Client, Feeder, VehicleProcess, free_udp_port, offset  # noqa: E402
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -200,7 +199,7 @@ def test_wp_load_gives_vehicle_exactly_the_file(station, tmp_path):
 
     # the vehicle, asked by an independent client, holds exactly what MAVProxy sent:
     # lat/lon as int(deg * 1e7) (MAVProxy truncates), frames, params (NaN yaw), z, autocontinue
-    got = download(checker)
+    got = checker.download_mission()
     assert len(got) == len(rows) == 9
     for r, m in zip(rows, got):
         seq, _cur, frame, cmd, p1, p2, p3, p4, lat, lon, alt, auto = r
@@ -259,9 +258,7 @@ def test_param_set_and_fetch(station):
     # a value the config refuses: MAVProxy reports the failure, the old value stays
     mavproxy.send("param set WP_RADIUS -5")
     mavproxy.expect(r"Failed to set WP_RADIUS to -5", 10.0)
-    checker.conn.mav.param_request_read_send(1, 1, b"WP_RADIUS", -1)
-    pv = checker.recv("PARAM_VALUE", 3.0, lambda m: m.param_id == "WP_RADIUS")
-    assert pv is not None and pv.param_value == pytest.approx(new)
+    assert checker.param_get("WP_RADIUS") == pytest.approx(new)
 
 
 def test_mode_hold_and_auto(station, tmp_path):

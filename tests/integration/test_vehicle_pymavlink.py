@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
-from vehicle_harness import Client, Feeder, VehicleProcess, download, mission_items, upload
+from vehicle_harness import Client, Feeder, VehicleProcess, as_mission, mission_items
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -55,9 +55,10 @@ def test_identity_commands_mission_params_and_auto(vehicle):
 
     # mission upload (home + 6) and download back identical
     items = mission_items(6)
-    ack = upload(client, items)
-    assert ack is not None and ack.type == 0, ack
-    got = download(client)
+    result = client.upload_mission(as_mission(items))
+    assert result == 0, result
+    assert client.stats.misaddressed == 0                     # every request addressed to us
+    got = client.download_mission()
     assert len(got) == 7
     for it, m in zip(items[1:], got[1:]):
         assert (m.command, m.frame, m.x, m.y, m.z) == (it["command"], it["frame"], int(round(it["lat"] * 1e7)),
@@ -78,12 +79,8 @@ def test_identity_commands_mission_params_and_auto(vehicle):
     assert count is not None and len(values) == count and set(values) == set(range(count))
     names = {m.param_id for m in values.values()}
     assert "WP_RADIUS" in names and all(len(n) <= 16 for n in names)
-    client.conn.mav.param_set_send(1, 1, b"WP_RADIUS", 123.0, 9)
-    pv = client.recv("PARAM_VALUE", 3.0, lambda m: m.param_id == "WP_RADIUS")
-    assert pv is not None and pv.param_value == pytest.approx(123.0)
-    client.conn.mav.param_set_send(1, 1, b"WP_RADIUS", -5.0, 9)
-    pv = client.recv("PARAM_VALUE", 3.0, lambda m: m.param_id == "WP_RADIUS")
-    assert pv is not None and pv.param_value == pytest.approx(123.0)
+    assert client.param_set("WP_RADIUS", 123.0) == pytest.approx(123.0)     # the echo's value
+    assert client.param_set("WP_RADIUS", -5.0) == pytest.approx(123.0)      # refused: old value
 
     # telemetry rate by SET_MESSAGE_INTERVAL: GLOBAL_POSITION_INT at 10 Hz (default 4)
     assert client.command(511, 33, 100_000).result == 0

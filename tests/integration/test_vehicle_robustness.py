@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
-from vehicle_harness import Client, Feeder, VehicleProcess, download, mission_items, upload  # noqa: E402
+from vehicle_harness import Client, Feeder, VehicleProcess, as_mission, mission_items  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -40,10 +40,10 @@ def test_interrupted_upload_keeps_previous_mission(tmp_path):
     try:
         client.wait_heartbeat()
         first = mission_items(3, spacing_m=100.0)
-        assert upload(client, first).type == 0
+        assert client.upload_mission(as_mission(first)) == 0
         second = mission_items(6, spacing_m=300.0)
         t0 = time.monotonic()
-        assert upload(client, second, drop_seq=3) is None       # we stop answering at item 3
+        assert client.upload_mission(as_mission(second), stop_at_seq=3) is None   # we stop answering at item 3
         # a second GCS trying to upload meanwhile is refused
         other.heartbeat()
         other.conn.mav.mission_count_send(1, 1, 2, 0)
@@ -63,7 +63,8 @@ def test_interrupted_upload_keeps_previous_mission(tmp_path):
         assert cancelled is not None and cancelled.type == 15, "upload not cancelled"
         assert retries >= 3
         assert 2.0 <= time.monotonic() - t0 <= 8.0
-        _items_equal(download(client), first)
+        _items_equal(client.download_mission(), first)
+        assert client.stats.misaddressed == 0
     finally:
         client.close()
         other.close()
@@ -134,7 +135,7 @@ def test_restart_mid_mission_resumes_same_item(tmp_path):
     client = Client(v.gcs_port)
     try:
         client.wait_heartbeat()
-        assert upload(client, items).type == 0
+        assert client.upload_mission(as_mission(items)) == 0
         time.sleep(0.3)
         assert client.command(176, 1, 10).result == 0
         assert client.command(400, 1).result == 0
@@ -152,7 +153,7 @@ def test_restart_mid_mission_resumes_same_item(tmp_path):
         client.wait_heartbeat()
         mc = client.recv("MISSION_CURRENT", 5.0)
         assert mc is not None and mc.seq == 3 and mc.total == 6
-        _items_equal(download(client), items)
+        _items_equal(client.download_mission(), items)
         assert client.command(176, 1, 10).result == 0
         assert client.command(400, 1).result == 0
         end = time.monotonic() + 30

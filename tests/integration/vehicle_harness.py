@@ -1,5 +1,6 @@
 """Helpers for the vehicle integration tests: the autopilot as a real subprocess on
-loopback UDP ports unique per test, a kinematic position feeder and a pymavlink client.
+loopback UDP ports unique per test, a kinematic position feeder, and the project's
+ground-station client (hil.gcs.GroundStation) with a log of what it received.
 
 The feeder is NOT a ship model: each step it moves the boat a fixed distance straight
 toward the mission item the vehicle reports as current (MISSION_CURRENT), with heading
@@ -23,7 +24,8 @@ from pathlib import Path
 
 import yaml
 
-from autopilot.mavlink_wire import mavutil
+from autopilot.mavlink_wire import DIALECT_NAME, mavutil
+from hil.gcs import GroundStation, e7, mission_item
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (59.9000000, 10.7000000)
@@ -118,10 +120,10 @@ class Feeder(threading.Thread):
                  speed_mps: float = 10.0, sim_dt_s: float = 0.5, real_dt_s: float = 0.05) -> None:
         super().__init__(daemon=True)
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{nav_port}", source_system=250,
-                                               source_component=1, dialect="ardupilotmega")
-        # the vehicle's second link: MISSION_CURRENT / HEARTBEAT tell the boat where to go
-        self.monitor = mavutil.mavlink_connection(f"udpout:127.0.0.1:{monitor_port}", source_system=251,
-                                                  source_component=190, dialect="ardupilotmega")
+                                               source_component=1, dialect=DIALECT_NAME)
+        # the vehicle's second link: MISSION_CURRENT / HEARTBEAT tell the boat where to go; a
+        # ground station (its heartbeat at 1 Hz lets the vehicle's udpin learn our address)
+        self.monitor = GroundStation(f"udpout:127.0.0.1:{monitor_port}", sysid=251, target_sysid=1)
         self.reached: list[int] = []
         self.mission_currents: list[int] = []
         self.texts: list[str] = []
@@ -140,12 +142,7 @@ class Feeder(threading.Thread):
         self.lock = threading.Lock()
 
     def run(self) -> None:
-        next_hb = 0.0
         while not self._halt.is_set():
-            if time.monotonic() >= next_hb:
-                next_hb = time.monotonic() + 1.0
-                self.monitor.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
-                                                mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             with self.lock:
                 self._read_monitor()
                 self.step()
@@ -153,7 +150,7 @@ class Feeder(threading.Thread):
 
     def _read_monitor(self) -> None:
         while True:
-            m = self.monitor.recv_msg()
+            m = self.monitor.recv(None, 0.0)
             if m is None:
                 return
             t = m.get_type()
@@ -201,49 +198,16 @@ class Feeder(threading.Thread):
         self.monitor.close()
 
 
-class Client:
-    """A pymavlink GCS on the vehicle's first link (it listens; the vehicle sends to it)."""
+class Client(GroundStation):
+    """hil.gcs.GroundStation on the vehicle's first link (it listens; the vehicle sends to it),
+    keeping every message it received in `seen`. Sends no heartbeat of its own (call
+    heartbeat()); the vehicle is sysid 1.
+    """
 
     def __init__(self, port: int, sysid: int = 255, compid: int = 190, url: str | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(url or f"udpin:127.0.0.1:{port}", source_system=sysid,
-                                               source_component=compid, dialect="ardupilotmega")
-        self.sysid, self.compid = sysid, compid
         self.seen: list = []
-
-    def wait_heartbeat(self, timeout_s: float = 15.0):
-        hb = self.recv("HEARTBEAT", timeout_s, lambda m: m.get_srcComponent() == 1)
-        assert hb is not None, "no vehicle heartbeat"
-        return hb
-
-    def recv(self, mtype, timeout_s: float = 3.0, cond=None):
-        end = time.monotonic() + timeout_s
-        types = {mtype} if isinstance(mtype, str) else set(mtype)
-        while time.monotonic() < end:
-            m = self.conn.recv_match(blocking=True, timeout=0.05)
-            if m is None:
-                continue
-            self.seen.append(m)
-            if m.get_type() in types and (cond is None or cond(m)):
-                return m
-        return None
-
-    def drain(self) -> int:
-        """Discard everything queued (e.g. before a restart), return how many."""
-        n = 0
-        while self.conn.recv_msg() is not None:
-            n += 1
-        return n
-
-    def heartbeat(self) -> None:
-        self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
-    def command(self, cmd: int, *params: float, confirmation: int = 0, timeout_s: float = 3.0):
-        p = list(params) + [0.0] * (7 - len(params))
-        self.conn.mav.command_long_send(1, 1, cmd, confirmation, *p)
-        return self.recv("COMMAND_ACK", timeout_s, lambda m: m.command == cmd)
-
-    def close(self) -> None:
-        self.conn.close()
+        super().__init__(url or f"udpin:127.0.0.1:{port}", sysid=sysid, compid=compid, target_sysid=1,
+                         heartbeats=False, on_message=lambda m, _wall_s: self.seen.append(m))
 
 
 def mission_items(n: int = 6, spacing_m: float = 200.0, acceptance_m: float = 20.0) -> list[dict]:
@@ -256,47 +220,10 @@ def mission_items(n: int = 6, spacing_m: float = 200.0, acceptance_m: float = 20
     return items
 
 
-def upload(client: Client, items: list[dict], timeout_s: float = 10.0, drop_seq: int | None = None):
-    """Upload as a GCS does: answer each MISSION_REQUEST_INT. Returns the MISSION_ACK.
-
-    drop_seq: never answer that item (to test an interrupted upload); returns None then.
-    """
-    c = client.conn
-    c.mav.mission_count_send(1, 1, len(items), 0)
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        m = client.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 1.0)
-        if m is None:
-            continue
-        if m.get_type() == "MISSION_ACK":
-            return m
-        assert (m.target_system, m.target_component) == (client.sysid, client.compid)
-        if m.seq == drop_seq:
-            return None
-        it = items[m.seq]
-        c.mav.mission_item_int_send(1, 1, m.seq, it["frame"], it["command"], 1 if m.seq == 0 else 0, 1,
-                                    *it["p"], int(round(it["lat"] * 1e7)), int(round(it["lon"] * 1e7)),
-                                    it["z"], 0)
-    return None
-
-
-def download(client: Client, timeout_s: float = 10.0) -> list:
-    c = client.conn
-    c.mav.mission_request_list_send(1, 1, 0)
-    cnt = client.recv("MISSION_COUNT", 3.0)
-    assert cnt is not None, "no MISSION_COUNT"
-    out = []
-    for seq in range(cnt.count):
-        for _attempt in range(3):
-            c.mav.mission_request_int_send(1, 1, seq, 0)
-            m = client.recv("MISSION_ITEM_INT", 1.0, lambda m, s=seq: m.seq == s)
-            if m is not None:
-                out.append(m)
-                break
-        else:
-            raise AssertionError(f"no MISSION_ITEM_INT {seq}")
-    c.mav.mission_ack_send(1, 1, 0, 0)
-    return out
+def as_mission(items: list[dict]) -> list:
+    """mission_items' dicts as the MISSION_ITEM_INT messages GroundStation.upload_mission takes."""
+    return [mission_item(it["command"], it["frame"], it["p"], e7(it["lat"]), e7(it["lon"]), it["z"])
+            for it in items]
 
 
 def write_plan(path: Path, items: list[dict]) -> Path:

@@ -1,0 +1,14 @@
+"""Cross-process SITL (docs/sitl.md): `run_sitl` and what its callers need.
+
+    setup.py      ports and CAN group, the autopilot's config, the scenario file, the mission
+    processes.py  the child processes (start, check, stop, CPU time)
+    telemetry.py  what the run records from the vehicle
+    merge.py      the vehicle's telemetry laid onto the simulator's truth: the track
+    run.py        the orchestrator (run_sitl)
+The ground station is hil.gcs.GroundStation, the project's one client.
+"""
+from hil.sitl.errors import SitlError
+from hil.sitl.run import DEFAULT_SPEED, SitlRunResult, run_sitl
+from hil.sitl.setup import SitlPorts, allocate_ports
+
+__all__ = ["DEFAULT_SPEED", "SitlError", "SitlPorts", "SitlRunResult", "allocate_ports", "run_sitl"]
