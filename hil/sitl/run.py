@@ -216,7 +216,10 @@ def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario) -> 
         if done_t is not None and tel.last_t_s >= done_t + scenario.after_finish_s:
             return
         if tel.last_t_s >= scenario.duration_s - scenario.controller_period_s or not run.sim.alive():
-            return                                   # duration_s: the simulator ends there
+            # duration_s: the simulator ends there by itself; let it (a SIGINT that arrives
+            # while it exits ends it with -2, an unclean stop)
+            gcs.wait_until(lambda: not run.sim.alive(), 10.0)
+            return
 
 
 def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: float) -> SitlRunResult:

@@ -140,6 +140,16 @@ def test_sitl_agrees_with_lockstep(runs, key, rel, abs_):
     assert m[key] == pytest.approx(lock[key], rel=rel, abs=abs_), (key, m[key], lock[key])
 
 
+def test_a_run_that_ends_at_duration_s_stops_cleanly(tmp_path):
+    # the simulator ends by itself at duration_s; the run waits for that instead of
+    # interrupting its exit (which used to end it with -2, "did not stop cleanly")
+    scenario = load_scenario(SCENARIO, TWO_LEGS + [("duration_s", 60.0)])
+    result = run_sitl(scenario, tmp_path, speed=SPEED)
+    assert result.sitl["exit_codes"] == {"autopilot": 0, "simulator": 0}
+    assert not result.finished and result.sitl["finish_t_s"] is None
+    assert result.track["t_s"][-1] == pytest.approx(60.0, abs=0.3)
+
+
 def test_a_dying_simulator_is_named_with_its_log(tmp_path):
     # an environment key the simulator does not know: it exits 2 at start-up
     scenario = load_scenario(SCENARIO, TWO_LEGS + [("environment.wind.no_such_key", 1.0)])
