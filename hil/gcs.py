@@ -188,6 +188,8 @@ class GroundStation:
                 self.on_message(msg, now)
             if (wanted is None or msg.get_type() in wanted) and (cond is None or cond(msg)):
                 return msg
+            if now >= end:                 # a steady stream must not hold us past the timeout
+                return None
 
     def pump(self, duration_s: float) -> None:
         """Receive (into on_message) for duration_s [s, wall]."""
