@@ -1,6 +1,5 @@
 """Closed-loop checks of the paper's mission in lockstep (vessel + controller, manual clock)."""
 import json
-import math
 from pathlib import Path
 
 import numpy as np
