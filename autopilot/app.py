@@ -36,7 +36,7 @@ from autopilot.control.path_controller import PathController
 from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
 from autopilot.links.mavlink_nav import MavlinkNavSource
-from autopilot.links.mavlink_vehicle import MavlinkVehicle
+from autopilot.links.mavlink import MavlinkVehicle
 from autopilot.links.nav import NavSource
 from autopilot.links.nmea import NmeaNavSource
 from autopilot.mission import MissionStore
@@ -144,7 +144,7 @@ class Autopilot:
         self.controller, self.ctx, self.manager = part.controller, part.ctx, part.manager
         self.rudder, self.control_task = part.rudder, part.task
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
-        self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.ctx, self.mission, self.params,
+        self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
                                       tlog_path=tlog)
 

@@ -1,6 +1,6 @@
 """The autopilot's configuration: one YAML file, composed of the sections of its parts.
 
-    mavlink:    links to ground stations, sysid, .tlog      (autopilot.links.mavlink_vehicle)
+    mavlink:    links to ground stations, sysid, .tlog      (autopilot.links.mavlink)
     nav:        position/heading source and control clock    (NavSection here: shared fields
                 autopilot.links.nav, MAVLink's autopilot.links.mavlink_nav, `nav.nmea:`
                 autopilot.links.nmea)
@@ -26,7 +26,7 @@ from autopilot.control.path_controller import ControllerConfig, controller_confi
 from autopilot.links.can_bus import CanBusConfig
 from autopilot.links.can_servo import CanServoConfig
 from autopilot.links.mavlink_nav import MavlinkNavConfig
-from autopilot.links.mavlink_vehicle import MavlinkConfig
+from autopilot.links.mavlink import MavlinkConfig
 from autopilot.links.nmea import NmeaConfig
 from autopilot.modes.base import ModesConfig
 
