@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))   # --import-mode=importlib: helpers beside the tests
-from vehicle_harness import Client, Feeder, VehicleProcess, mission_items, upload  # noqa: E402
+from vehicle_harness import Client, Feeder, VehicleProcess, as_mission, mission_items  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -36,7 +36,7 @@ def test_dead_simulator_is_seen_in_real_time(tmp_path):
     stopped = False
     try:
         client.wait_heartbeat()
-        assert upload(client, items).type == 0
+        assert client.upload_mission(as_mission(items)) == 0
         time.sleep(0.3)
         assert client.command(176, 1, 10).result == 0              # AUTO
         assert client.command(400, 1).result == 0                  # arm
