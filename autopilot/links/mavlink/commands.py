@@ -51,6 +51,19 @@ def _as_int(v: float, default: int = 0) -> int:
     return int(round(v)) if isinstance(v, (int, float)) and math.isfinite(v) else default
 
 
+def _within_frame(v: MavlinkVehicle, lat_deg: float, lon_deg: float) -> bool:
+    """False for a point beyond the local frame's range (it would be refused there: geo.py);
+    True while there is no frame yet (the first fix decides)."""
+    frame = v.nav.frame
+    if frame is None:
+        return True
+    if frame.distance_m(lat_deg, lon_deg) <= frame.max_range_m:
+        return True
+    log.warning("point (%.5f, %.5f) refused: beyond the local frame's %.0f km", lat_deg, lon_deg,
+                frame.max_range_m / 1000.0)
+    return False
+
+
 def _position(c: Command) -> tuple[float, float]:
     """lat, lon [deg] of a positional command (COMMAND_INT: degE7 in a global frame)."""
     if c.int_msg is not None:
@@ -137,7 +150,7 @@ def do_reposition(v: MavlinkVehicle, c: Command) -> Outcome:
     if c.int_msg is not None and c.int_msg.frame not in GLOBAL_FRAMES:
         return MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME
     pos = _position(c)
-    if not valid_lat_lon(*pos):
+    if not valid_lat_lon(*pos) or not _within_frame(v, *pos):
         return M.MAV_RESULT_DENIED
     if v.modes.mode_number != GUIDED and not _as_int(c.params[1]) & M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
         return M.MAV_RESULT_DENIED
@@ -161,7 +174,7 @@ def do_set_home(v: MavlinkVehicle, c: Command) -> Outcome:
         lat, lon, alt = c.int_msg.x * 1e-7, c.int_msg.y * 1e-7, _finite(c.int_msg.z)
     else:
         lat, lon, alt = _finite(c.params[4], math.nan), _finite(c.params[5], math.nan), _finite(c.params[6])
-    if not valid_lat_lon(lat, lon):
+    if not valid_lat_lon(lat, lon) or not _within_frame(v, lat, lon):
         return M.MAV_RESULT_DENIED
     v.mission.set_home(lat, lon, alt)
     return M.MAV_RESULT_ACCEPTED, lambda: [v.links.broadcast(m) for m in

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Callable, Protocol
 
 from autopilot.clock import Clock
-from autopilot.geo import LocalFrame
+from autopilot.geo import LocalFrame, OutOfRange
 from autopilot.links.mavlink.commands import CommandService
 from autopilot.links.mavlink.link import Dispatch, Handler, Link, LinkSet, MavlinkConfig, connect
 from autopilot.links.mavlink.mission_protocol import MissionProtocol, mission_state
@@ -58,6 +58,17 @@ class NavProvider(Protocol):
     def frame(self) -> LocalFrame | None: ...
 
     def latest(self, now_s: float) -> NavState | None: ...
+
+
+def _home_local(frame: LocalFrame | None, home: tuple[float, float, float] | None) -> tuple[float, float]:
+    """Home in the local frame, (0, 0) when unknown: no frame, no home, or beyond the frame's
+    range (the home set before a far first fix; geo.OutOfRange must not reach telemetry)."""
+    if frame is None or home is None:
+        return 0.0, 0.0
+    try:
+        return frame.to_local(home[0], home[1])
+    except OutOfRange:
+        return 0.0, 0.0
 
 
 def merge_handlers(*tables: dict[int, Handler]) -> dict[int, Handler]:
@@ -171,7 +182,7 @@ class MavlinkVehicle:
             armed=self.manager.armed, nav=nav,
             position_deg=frame.to_geodetic(nav.north_m, nav.east_m) if (nav and frame) else None,
             home=home,
-            home_local=frame.to_local(home[0], home[1]) if (home and frame) else (0.0, 0.0),
+            home_local=_home_local(frame, home),
             control=self.manager.last_output, target_speed_mps=self.manager.target_speed_mps,
             rudder_command_rad=self.rudder.command_rad, rudder_angle_max_rad=self.rudder.angle_max_rad,
             rudder_healthy=self.rudder.healthy,

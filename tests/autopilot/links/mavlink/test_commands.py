@@ -42,6 +42,8 @@ COMMAND_CASES = [
     (193, (0,), 0, None),                               # pause -> HOLD
     (179, (1,), 0, "HOME_POSITION"),                    # home = here
     (179, (0, 0, 0, 0, 95.0, 10.0), 2, None),           # latitude out of range
+    (179, (0, 0, 0, 0, 10.0, 10.7), 2, None),           # 5,540 km away: beyond the local frame
+    (192, (-1, 1, 0, 0, 40.0, 10.7), 2, None),          # 2,200 km away: beyond the local frame
     (178, (1, 3.0), 0, None),
     (178, (1, -5.0), 2, None),
     (31999, (), 3, None),                               # unknown
