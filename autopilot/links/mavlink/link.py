@@ -132,7 +132,7 @@ class LinkSet:
         try:
             link.conn.mav.send(msg)
             link.stats.tx += 1
-        except (OSError, ValueError, struct.error) as err:
+        except (OSError, ValueError, ArithmeticError, struct.error) as err:   # OverflowError: a float32 field
             link.stats.send_errors += 1
             log.debug("send on %s failed: %s", link.url, err)
             return

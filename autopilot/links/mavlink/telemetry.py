@@ -5,9 +5,17 @@ or more dialect messages, so each is a pure function a test can call; an empty l
 "nothing to say yet" (no position, no home, no controller output). `PRODUCERS` serves
 both the streams and REQUEST_MESSAGE; `DEFAULT_RATE_HZ` names the streamed messages and
 their rates, which SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change per link.
+
+Every field is saturated into its wire type on the way out (`sat_int`, `f32`): an integer
+field gets the nearest value of its range (NaN: the field's "unknown" or 0), a float field
+a finite value beyond float32 becomes +-FLT_MAX, so no value from any source can raise in
+an encoder (issue 9, defect 1: SOG 1e308 kn raised OverflowError in `int(vn * 100)` and
+ended the process). A producer that raises anyway is counted (`Telemetry.producer_errors`)
+and its message skipped.
 """
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -17,6 +25,8 @@ from autopilot.mavlink_wire import dialect as M
 from autopilot.modes.base import AUTO, MANUAL
 from autopilot.types import NavState
 from autopilot.units import wrap_2pi, wrap_pi
+
+log = logging.getLogger(__name__)
 
 FIRMWARE_VERSION = (0, 1, 0, 0)     # major, minor, patch, FIRMWARE_VERSION_TYPE (0 = DEV)
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -60,6 +70,43 @@ class VehicleView:
 
 Producer = Callable[[VehicleView], list[Any]]
 
+INT16 = (-32768, 32767)
+UINT16 = (0, 65535)
+INT32 = (-2**31, 2**31 - 1)
+UINT32 = (0, 2**32 - 1)
+FLT_MAX = 3.4028234663852886e38
+
+
+def sat_int(x: float, field: tuple[int, int], nan: int = 0) -> int:
+    """x rounded and saturated into an integer wire field's (lo, hi); NaN -> `nan`."""
+    lo, hi = field
+    if x != x:                                  # NaN
+        return nan
+    if x >= hi:
+        return hi
+    if x <= lo:
+        return lo
+    return int(round(x))
+
+
+def f32(x: float) -> float:
+    """x as a float32 field takes it: finite magnitudes beyond FLT_MAX saturate (inf, NaN pass)."""
+    if isinstance(x, (int, float)) and math.isfinite(x) and abs(x) > FLT_MAX:
+        return math.copysign(FLT_MAX, x)
+    return float(x)
+
+
+def _cdeg(angle_rad: float) -> int:
+    """A heading [rad] as uint16 centidegrees 0..35999; NaN -> 65535 (unknown)."""
+    if not math.isfinite(angle_rad):
+        return 65535
+    return int(round(math.degrees(wrap_2pi(angle_rad)) * 100.0)) % 36000
+
+
+def _deg_i16(angle_rad: float) -> int:
+    """An angle [rad] wrapped to -180..180 as int16 degrees (NaN -> 0)."""
+    return sat_int(math.degrees(wrap_pi(angle_rad)) if math.isfinite(angle_rad) else math.nan, INT16)
+
 
 def heartbeat(v: VehicleView) -> list[Any]:
     """HEARTBEAT: boat, ArduPilot dialect, Rover mode number and flags (docs/mavlink.md)."""
@@ -95,8 +142,8 @@ def sys_status(v: VehicleView) -> list[Any]:
     if v.rudder_healthy:
         health |= _MOTORS
     return [M.MAVLink_sys_status_message(present, enabled, health, 0, 65535, -1, -1, 0, 0,
-                                         min(v.link_bad_data, 65535), min(v.link_handler_errors, 65535),
-                                         min(v.nav_bad_data, 65535), min(v.nav_stale_events, 65535))]
+                                         sat_int(v.link_bad_data, UINT16), sat_int(v.link_handler_errors, UINT16),
+                                         sat_int(v.nav_bad_data, UINT16), sat_int(v.nav_stale_events, UINT16))]
 
 
 def global_position_int(v: VehicleView) -> list[Any]:
@@ -104,20 +151,21 @@ def global_position_int(v: VehicleView) -> list[Any]:
     nav, pos = v.nav, v.position_deg
     if nav is None or pos is None:
         return []
-    vn = nav.sog_mps * math.cos(nav.cog_rad)
-    ve = nav.sog_mps * math.sin(nav.cog_rad)
-    hdg = int(round(math.degrees(wrap_2pi(nav.heading_rad)) * 100.0)) % 36000
-    return [M.MAVLink_global_position_int_message(v.time_boot_ms, int(round(pos[0] * 1e7)),
-                                                  int(round(pos[1] * 1e7)), 0, 0, int(vn * 100),
-                                                  int(ve * 100), 0, hdg)]
+    cog = nav.cog_rad if math.isfinite(nav.cog_rad) else math.nan     # cos(inf) raises
+    vn = nav.sog_mps * math.cos(cog)
+    ve = nav.sog_mps * math.sin(cog)
+    return [M.MAVLink_global_position_int_message(sat_int(v.time_boot_ms, UINT32), sat_int(pos[0] * 1e7, INT32),
+                                                  sat_int(pos[1] * 1e7, INT32), 0, 0, sat_int(vn * 100, INT16),
+                                                  sat_int(ve * 100, INT16), 0, _cdeg(nav.heading_rad))]
 
 
 def attitude(v: VehicleView) -> list[Any]:
     """ATTITUDE: yaw = heading [rad, -pi..pi], yawspeed [rad/s]."""
     if v.nav is None:
         return []
-    return [M.MAVLink_attitude_message(v.time_boot_ms, 0.0, 0.0, wrap_pi(v.nav.heading_rad), 0.0, 0.0,
-                                       _finite(v.nav.yaw_rate_rad_s or 0.0))]
+    yaw = wrap_pi(v.nav.heading_rad) if math.isfinite(v.nav.heading_rad) else math.nan
+    return [M.MAVLink_attitude_message(v.time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0,
+                                       f32(_finite(v.nav.yaw_rate_rad_s or 0.0)))]
 
 
 def vfr_hud(v: VehicleView) -> list[Any]:
@@ -126,7 +174,8 @@ def vfr_hud(v: VehicleView) -> list[Any]:
     if nav is None:
         return []
     speed = nav.u_mps if nav.u_mps is not None else nav.sog_mps
-    return [M.MAVLink_vfr_hud_message(speed, nav.sog_mps, int(math.degrees(wrap_2pi(nav.heading_rad))) % 360,
+    heading = _cdeg(nav.heading_rad)
+    return [M.MAVLink_vfr_hud_message(f32(speed), f32(nav.sog_mps), 0 if heading == 65535 else heading // 100,
                                       0, 0.0, 0.0)]
 
 
@@ -137,15 +186,14 @@ def nav_controller_output(v: VehicleView) -> list[Any]:
         return []
     speed_err = v.target_speed_mps - (v.nav.sog_mps if v.nav else 0.0)
     return [M.MAVLink_nav_controller_output_message(
-        0.0, 0.0, int(round(math.degrees(wrap_pi(out.psi_d_rad)))),
-        int(round(math.degrees(wrap_pi(out.target_bearing_rad)))),
-        int(min(max(out.wp_dist_m, 0.0), 65535.0)), 0.0, speed_err, out.cross_track_m)]
+        0.0, 0.0, _deg_i16(out.psi_d_rad), _deg_i16(out.target_bearing_rad),
+        sat_int(out.wp_dist_m, UINT16), 0.0, f32(speed_err), f32(out.cross_track_m))]
 
 
 def servo_output_raw(v: VehicleView) -> list[Any]:
     """SERVO_OUTPUT_RAW: servo1 = 1500 +- 500 us over +- the rudder limit (ArduPilot steering)."""
     frac = v.rudder_command_rad / v.rudder_angle_max_rad if v.rudder_angle_max_rad > 0 else 0.0
-    pwm = int(round(1500 + 500 * max(-1.0, min(1.0, frac))))
+    pwm = sat_int(1500 + 500 * frac, (1000, 2000), nan=1500)
     return [M.MAVLink_servo_output_raw_message((v.time_boot_ms * 1000) & 0xFFFFFFFF, 0, pwm, 0, 0, 0, 0, 0, 0, 0)]
 
 
@@ -155,15 +203,16 @@ def home_position(v: VehicleView) -> list[Any]:
         return []
     lat, lon, alt = v.home
     x, y = v.home_local
-    return [M.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
-                                            x, y, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)]
+    return [M.MAVLink_home_position_message(sat_int(lat * 1e7, INT32), sat_int(lon * 1e7, INT32),
+                                            sat_int(alt * 1000, INT32), f32(x), f32(y), 0.0,
+                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)]
 
 
 def mission_current(v: VehicleView) -> list[Any]:
     """MISSION_CURRENT: seq, total (65535 = no mission), mission_state, mission_mode."""
     total = v.mission_total if v.mission_total else NO_MISSION_TOTAL
-    return [M.MAVLink_mission_current_message(v.mission_seq, total, v.mission_state,
-                                              1 if v.mode == AUTO else 2)]
+    return [M.MAVLink_mission_current_message(sat_int(v.mission_seq, UINT16), sat_int(total, UINT16),
+                                              v.mission_state, 1 if v.mode == AUTO else 2)]
 
 
 def named_value_float(v: VehicleView) -> list[Any]:
@@ -172,9 +221,9 @@ def named_value_float(v: VehicleView) -> list[Any]:
     if out is None:
         return []
     t = v.time_boot_ms
-    return [M.MAVLink_named_value_float_message(t, b"psi_d_deg", math.degrees(out.psi_d_rad)),
-            M.MAVLink_named_value_float_message(t, b"r_hat_dps", math.degrees(out.r_hat_rad_s)),
-            M.MAVLink_named_value_float_message(t, b"f_hat_dps2", math.degrees(out.f_hat_rad_s2))]
+    return [M.MAVLink_named_value_float_message(t, b"psi_d_deg", f32(math.degrees(out.psi_d_rad))),
+            M.MAVLink_named_value_float_message(t, b"r_hat_dps", f32(math.degrees(out.r_hat_rad_s))),
+            M.MAVLink_named_value_float_message(t, b"f_hat_dps2", f32(math.degrees(out.f_hat_rad_s2)))]
 
 
 def system_time(v: VehicleView) -> list[Any]:
@@ -239,6 +288,7 @@ class Telemetry:
         self._rates_hz = [dict(DEFAULT_RATE_HZ) for _ in links]
         self._next_due_s: list[dict[int, float]] = [{} for _ in links]
         self._next_heartbeat_s = 0.0
+        self.producer_errors = 0            # producers that raised (their message skipped)
 
     def handlers(self) -> dict[int, Callable[[Link, Any], None]]:
         return {M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: self.on_request_data_stream}
@@ -250,7 +300,18 @@ class Telemetry:
     def produce(self, msg_id: int) -> list[Any]:
         """Messages for one id now (empty when there is nothing to send or no producer)."""
         producer = PRODUCERS.get(msg_id)
-        return producer(self._view()) if producer is not None else []
+        return self._run(producer, self._view()) if producer is not None else []
+
+    def _run(self, producer: Producer, view: VehicleView) -> list[Any]:
+        """A producer's messages; one that raises is counted and logged, never propagated."""
+        try:
+            return producer(view)
+        except Exception:   # noqa: BLE001  (telemetry must not end the process: counted)
+            self.producer_errors += 1
+            if self.producer_errors == 1 or self.producer_errors % 100 == 0:
+                log.exception("telemetry producer %s failed (%d so far)", producer.__name__,
+                              self.producer_errors)
+            return []
 
     def send_due(self, now_s: float) -> None:
         """Heartbeat at 1 Hz, then every stream whose time has come, per link (link clock [s])."""
@@ -258,7 +319,7 @@ class Telemetry:
         if now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
             view = self._view()
-            for msg in heartbeat(view):
+            for msg in self._run(heartbeat, view):
                 self._links.broadcast(msg)
         for link in self._links:
             next_due = self._next_due_s[link.index]
@@ -271,7 +332,7 @@ class Telemetry:
                 # keep the phase; after a stall, restart from now rather than bursting
                 next_due[msg_id] = max(due + 1.0 / rate, now_s) if due else now_s + 1.0 / rate
                 view = view or self._view()
-                for msg in PRODUCERS[msg_id](view):
+                for msg in self._run(PRODUCERS[msg_id], view):
                     self._links.send(link, msg)
 
     # -- rates -----------------------------------------------------------------------------

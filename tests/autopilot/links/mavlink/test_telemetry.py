@@ -201,8 +201,8 @@ def test_telemetry_content(bench):
     gpi = of_type(msgs, "GLOBAL_POSITION_INT")[0]
     lat, lon = FRAME.to_geodetic(10.0, -5.0)
     assert (gpi.lat, gpi.lon, gpi.hdg) == (int(round(lat * 1e7)), int(round(lon * 1e7)), 3000)
-    assert (gpi.vx, gpi.vy) == (int(4.0 * math.cos(math.radians(32.0)) * 100),
-                                int(4.0 * math.sin(math.radians(32.0)) * 100))
+    assert (gpi.vx, gpi.vy) == (round(4.0 * math.cos(math.radians(32.0)) * 100),    # cm/s, rounded
+                                round(4.0 * math.sin(math.radians(32.0)) * 100))
     att = of_type(msgs, "ATTITUDE")[0]
     assert att.yaw == pytest.approx(math.radians(30.0), abs=1e-6) and att.yawspeed == pytest.approx(0.01)
     assert of_type(msgs, "SERVO_OUTPUT_RAW")[0].servo1_raw == 1750
@@ -237,3 +237,49 @@ def test_default_rates_table_only_names_messages_we_produce():
     b = Bench()
     for msg_id, rate in DEFAULT_RATE_HZ.items():
         assert b.vehicle.telemetry.producible(msg_id) and rate >= 0.0
+
+
+# ------------------------------------------------------------------ saturation (issue 9, defect 1)
+HOSTILE = [1e308, -1e308, math.inf, -math.inf, math.nan, 1e39, -1e39, 2.0 ** 40, -(2.0 ** 40)]
+
+
+def _hostile_views(value: float):
+    """FULL with one kind of hostile number in every float of the nav state, the controller
+    output and the view (one group at a time, then all together)."""
+    def floats(obj, skip=()):
+        return {f.name: value for f in dataclasses.fields(obj)
+                if isinstance(getattr(obj, f.name), float) and f.name not in skip}
+
+    nav = dataclasses.replace(NAV, **floats(NAV))
+    out = dataclasses.replace(OUT, **floats(OUT))
+    view_floats = floats(FULL)
+    yield dataclasses.replace(FULL, nav=nav)
+    yield dataclasses.replace(FULL, control=out)
+    yield dataclasses.replace(FULL, position_deg=(value, value), home=(value, value, value),
+                              home_local=(value, value), **view_floats)
+    yield dataclasses.replace(FULL, nav=nav, control=out, position_deg=(value, value),
+                              home=(value, value, value), home_local=(value, value), **view_floats)
+
+
+@pytest.mark.parametrize("value", HOSTILE)
+@pytest.mark.parametrize("msg_id", sorted(PRODUCERS))
+def test_no_value_raises_in_an_encoder(msg_id, value):
+    # SOG 1e308 kn raised OverflowError in GLOBAL_POSITION_INT's int(vn * 100) and ended the process
+    for view in _hostile_views(value):
+        for msg in PRODUCERS[msg_id](view):
+            _buf, back = packed_and_parsed(msg)
+            assert back.get_msgId() == msg_id
+
+
+def test_saturated_fields_take_the_nearest_value_of_their_range():
+    nav = dataclasses.replace(NAV, sog_mps=1e308, cog_rad=0.0, heading_rad=math.nan)
+    (gpi,) = PRODUCERS[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT](dataclasses.replace(FULL, nav=nav))
+    _buf, back = packed_and_parsed(gpi)
+    assert (back.vx, back.vy, back.hdg) == (32767, 0, 65535)          # int16 max; heading unknown
+    (att,) = PRODUCERS[M.MAVLINK_MSG_ID_ATTITUDE](dataclasses.replace(FULL, nav=dataclasses.replace(
+        NAV, yaw_rate_rad_s=-1e39)))
+    assert packed_and_parsed(att)[1].yawspeed == pytest.approx(-3.4028234663852886e38, rel=1e-6)
+    out = dataclasses.replace(OUT, wp_dist_m=1e12, psi_d_rad=math.nan)
+    (nco,) = PRODUCERS[M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT](dataclasses.replace(FULL, control=out))
+    back = packed_and_parsed(nco)[1]
+    assert (back.wp_dist, back.nav_bearing) == (65535, 0)
