@@ -35,6 +35,7 @@ from autopilot.mavlink_wire import mavutil
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
 from autopilot.geo import LocalFrame, valid_lat_lon
+from autopilot.links.mavlink.datagram import per_datagram
 from autopilot.links.nav import (Implausible, NavConfig, NavGate, NavStats, ValidityEdge, count_rejected,
                                  is_fresh)
 from autopilot.types import NavState
@@ -151,8 +152,9 @@ class MavlinkNavSource:
                 url, baud = url.split(",", 1)
                 kw["baud"] = int(baud)
             try:
-                conn = mavutil.mavlink_connection(url, source_system=own_sysid, source_component=220,
-                                                  dialect="ardupilotmega", **kw)
+                conn = per_datagram(mavutil.mavlink_connection(url, source_system=own_sysid,
+                                                               source_component=220,
+                                                               dialect="ardupilotmega", **kw))
             except (OSError, ValueError) as err:
                 raise ConfigError(f"nav.url {cfg.url!r}: {err}") from err
         self._conn = conn

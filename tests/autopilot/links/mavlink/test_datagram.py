@@ -1,0 +1,91 @@
+"""Each UDP datagram is parsed on its own (links/mavlink/datagram.py; issue 9, defect 9).
+
+A truncated MAVLink frame used to stay in pymavlink's parser and swallow the datagrams
+after it: the vehicle was deaf while a ground station sent 20 requests/s. Real loopback
+sockets and the connections the vehicle and the nav source open.
+"""
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+
+from autopilot.links.mavlink.datagram import DatagramReader, per_datagram
+from autopilot.links.mavlink.link import connect
+from autopilot.mavlink_wire import dialect as M
+from autopilot.mavlink_wire import mavutil
+
+TX = M.MAVLink(None, srcSystem=255, srcComponent=190)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def command(i: int) -> bytes:
+    return M.MAVLink_command_long_message(1, 1, 512, 0, float(i), 0, 0, 0, 0, 0, 0).pack(TX)
+
+
+def read_all(conn, n_max: int = 500) -> list:
+    out = []
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline and len(out) < n_max:
+        m = conn.recv_msg()
+        if m is None:
+            if out and out[-1] == "end":
+                break
+            time.sleep(0.005)
+            continue
+        out.append(m)
+    return out
+
+
+FULL = command(0)
+CUTS = [1, 2, 5, 9, 10, len(FULL) - 3, len(FULL) - 1]
+
+
+@pytest.mark.parametrize("cut", CUTS)
+def test_a_truncated_frame_costs_only_its_own_datagram(cut):
+    port = free_port()
+    conn = connect(f"udpin:127.0.0.1:{port}", 1)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.sendto(FULL[:cut], ("127.0.0.1", port))
+        for i in range(20):
+            tx.sendto(command(i), ("127.0.0.1", port))
+        time.sleep(0.05)
+        got = [m for m in read_all(conn) if m.get_type() == "COMMAND_LONG"]
+        assert [int(m.param1) for m in got] == list(range(20))
+    finally:
+        tx.close()
+        conn.close()
+
+
+def test_several_frames_in_one_datagram_and_the_tail_counted():
+    port = free_port()
+    conn = per_datagram(mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1))
+    reader = conn.recv_msg.__self__
+    assert isinstance(reader, DatagramReader)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.sendto(command(1) + command(2) + FULL[:7], ("127.0.0.1", port))
+        tx.sendto(command(3), ("127.0.0.1", port))
+        time.sleep(0.05)
+        got = [m for m in read_all(conn) if m.get_type() == "COMMAND_LONG"]
+        assert [int(m.param1) for m in got] == [1, 2, 3]
+        assert reader.datagrams == 2 and reader.truncated == 1
+    finally:
+        tx.close()
+        conn.close()
+
+
+def test_streams_are_left_alone(tmp_path):
+    class Stream:                                     # not a mavudp: e.g. serial or TCP
+        def recv_msg(self):
+            return "untouched"
+
+    s = Stream()
+    assert per_datagram(s) is s and s.recv_msg() == "untouched"
