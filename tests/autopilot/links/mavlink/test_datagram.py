@@ -29,17 +29,16 @@ def command(i: int) -> bytes:
     return M.MAVLink_command_long_message(1, 1, 512, 0, float(i), 0, 0, 0, 0, 0, 0).pack(TX)
 
 
-def read_all(conn, n_max: int = 500) -> list:
-    out = []
+def read_commands(conn, want: int) -> list[int]:
+    """param1 of the COMMAND_LONGs received, until `want` of them or 1 s."""
+    out: list[int] = []
     deadline = time.monotonic() + 1.0
-    while time.monotonic() < deadline and len(out) < n_max:
+    while time.monotonic() < deadline and len(out) < want:
         m = conn.recv_msg()
         if m is None:
-            if out and out[-1] == "end":
-                break
-            time.sleep(0.005)
-            continue
-        out.append(m)
+            time.sleep(0.002)
+        elif m.get_type() == "COMMAND_LONG":
+            out.append(int(m.param1))
     return out
 
 
@@ -57,8 +56,7 @@ def test_a_truncated_frame_costs_only_its_own_datagram(cut):
         for i in range(20):
             tx.sendto(command(i), ("127.0.0.1", port))
         time.sleep(0.05)
-        got = [m for m in read_all(conn) if m.get_type() == "COMMAND_LONG"]
-        assert [int(m.param1) for m in got] == list(range(20))
+        assert read_commands(conn, 20) == list(range(20))
     finally:
         tx.close()
         conn.close()
@@ -74,8 +72,7 @@ def test_several_frames_in_one_datagram_and_the_tail_counted():
         tx.sendto(command(1) + command(2) + FULL[:7], ("127.0.0.1", port))
         tx.sendto(command(3), ("127.0.0.1", port))
         time.sleep(0.05)
-        got = [m for m in read_all(conn) if m.get_type() == "COMMAND_LONG"]
-        assert [int(m.param1) for m in got] == [1, 2, 3]
+        assert read_commands(conn, 3) == [1, 2, 3]
         assert reader.datagrams == 2 and reader.truncated == 1
     finally:
         tx.close()
