@@ -41,7 +41,7 @@ from autopilot.links.nav import NavSource
 from autopilot.links.nmea import NmeaNavSource
 from autopilot.mission import MissionStore
 from autopilot.modes.auto import Auto
-from autopilot.modes.base import SEV_INFO, Mode, ModeContext
+from autopilot.modes.base import SEV_CRITICAL, SEV_INFO, SEV_WARNING, Mode, ModeContext
 from autopilot.modes.goto import Guided, Rtl
 from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
@@ -59,7 +59,7 @@ def rate_table(cfg: AutopilotConfig) -> tuple[tuple[str, float], ...]:
         ("read_links", 200.0),                           # nav input + GCS links + telemetry due
         ("can_servo", 100.0),                            # drain feedback, send due command
         ("control", 1.0 / cfg.controller.sample_s),      # mode step (control clock)
-        ("watch_nav", 10.0),                             # control step when the control clock stopped
+        ("watch", 10.0),                                 # stopped control clock, alarms (wall clock)
     )
 
 
@@ -138,6 +138,9 @@ class Autopilot:
         self.mission.load()
         self.nav = nav_factories()[cfg.nav.source](cfg, self.control_clock, observe, self.wall)
         self._watched_control_s: float | None = None
+        self._alarmed_faults: frozenset = frozenset()
+        self._observer_resets = 0
+        self.observer_resets_total = 0          # heading observer re-seeds (envelope), all time
         self.bus = open_bus(cfg.can)
         self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
         part = build_control(cfg, self.mission, self.nav, self.servo, self.control_clock)
@@ -170,25 +173,36 @@ class Autopilot:
             self.ctx.text(SEV_INFO, "Home set from first fix")
         self.vehicle.service()
 
-    def watch_nav(self) -> None:
-        """Step control on the wall clock while the control clock stands still without a position.
+    def watch(self) -> None:
+        """On the wall clock: step control while the control clock stands still without a
+        position, and raise the alarms of new servo faults and observer re-seeds.
 
         With `nav.clock: sim` the control clock is the simulator's time, which stops when the
         simulator dies: the control task would never run again and the rudder would keep its
         last demand. The nav source judges liveness on the wall clock as well, so here it says
         "no position" and the step (dt = 0) puts the rudder amidships with a STATUSTEXT, as any
-        position loss does (issue 9, defect 5). On the boat both clocks are one: nothing to do.
+        position loss does (issue 9, defect 5). On the boat both clocks are one.
         """
-        if self.control_clock is self.wall:
-            return
-        now = self.control_clock.now()
-        if now == self._watched_control_s and self.nav.latest(now) is None:
-            self.control_task.step()
-        self._watched_control_s = now
+        if self.control_clock is not self.wall:
+            now = self.control_clock.now()
+            if now == self._watched_control_s and self.nav.latest(now) is None:
+                self.control_task.step()
+            self._watched_control_s = now
+        for fault in sorted(self.servo.faults - self._alarmed_faults, key=lambda f: f.value):
+            self.ctx.text(SEV_CRITICAL, f"Servo fault: {fault.value}")      # (the adapter logs it)
+        self._alarmed_faults = self.servo.faults
+        resets = getattr(getattr(self.controller.heading, "observer", None), "envelope_resets", 0)
+        if resets != self._observer_resets:
+            if resets > self._observer_resets:          # (a PARAM_SET rebuilds the observer at 0)
+                self.observer_resets_total += resets - self._observer_resets
+                self.ctx.text(SEV_WARNING, f"Observer out of envelope: re-seeded ({self.observer_resets_total})")
+                log.warning("heading observer left its envelope: re-seeded (%d so far)",
+                            self.observer_resets_total)
+            self._observer_resets = resets
 
     def can_servo(self) -> None:
         self.servo.service(self.wall.now())
-        self.rudder.observe(self.servo.feedback, healthy=not self.servo.faults)
+        self.rudder.observe(self.servo.control_feedback, healthy=not self.servo.faults)
 
     # -- loop ----------------------------------------------------------------------------
     def stop(self, *_args: Any) -> None:
@@ -200,7 +214,7 @@ class Autopilot:
             "read_links": (self.read_links, self.wall),
             "can_servo": (self.can_servo, self.wall),
             "control": (self.control_task.step, self.control_clock),
-            "watch_nav": (self.watch_nav, self.wall),
+            "watch": (self.watch, self.wall),
         }
         return Scheduler([Task(name, hz, work[name][1], work[name][0]) for name, hz in rate_table(self.cfg)],
                          idle_clock=self.wall)

@@ -7,6 +7,11 @@ With e = psi_hat - psi (wrapped) and phi(e) = e (LESO) or the signed power
     r_hat'   = f_hat - k2 phi(e) + b0 delta - r_hat / T   (the paper prints f for f_hat)
     f_hat'   = -k3 phi(e)
 Discretised with explicit Euler at the controller's sample time.
+
+The estimates are kept inside a physical envelope (`EsoEnvelope`): a yaw rate or a total
+disturbance no ship of the design model can have, or a non-finite one (a forged rudder
+feedback drove r_hat to 7,000 deg/s, issue 9 defect 4), re-seeds the observer from the
+measured heading at the rudder applied, and is counted in `envelope_resets`.
 """
 from __future__ import annotations
 
@@ -14,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 from autopilot.configio import ConfigError
-from autopilot.units import wrap_pi
+from autopilot.units import clamp, wrap_pi
 
 
 @dataclass(frozen=True)
@@ -28,6 +33,38 @@ class EsoGains:
     time_constant_s: float           # T
     power: float = 1.0               # 1 = LESO; 1/3 = PESO of the paper
     linear_zone_rad: float = 0.0     # PESO: below |e| < dz the function is linear
+
+
+@dataclass(frozen=True)
+class EsoEnvelope:
+    """Largest estimates the observer may hold (beyond: re-seed); inf = unbounded."""
+
+    yaw_rate_max_rad_s: float = math.inf
+    disturbance_max_rad_s2: float = math.inf
+    rudder_max_rad: float = math.inf       # a re-seed takes the rudder applied clamped to this
+
+
+ENVELOPE_FACTOR = 4.0        # margin over the design model's own extremes (docs/controller.md)
+ENVELOPE_MIN_YAW_RATE_RAD_S = 0.05
+
+
+def physical_envelope(gains: EsoGains, rudder_max_rad: float, factor: float = ENVELOPE_FACTOR) -> EsoEnvelope:
+    """The envelope from the design model r' = -r/T + b0 delta + f and the rudder limit.
+
+    The steady yaw rate at full rudder is K delta_max = b0 T delta_max; the envelope allows
+    `factor` times that (at least ENVELOPE_MIN_YAW_RATE_RAD_S) as r_max, and a disturbance of
+    `factor` times |r'| + |r|/T + |b0 delta| at their largest within it (|r'| <= r_max / T:
+    the model's own time scale), i.e. factor (2 r_max / T + b0 delta_max). With the shipped
+    presets the largest estimates on the paper's two missions stay below a tenth of either
+    bound (docs/controller.md).
+
+    Args:
+        gains: observer gains (b0, T). rudder_max_rad: rudder angle limit [rad]. factor: margin.
+    """
+    b0_delta = abs(gains.b0_per_s2) * rudder_max_rad
+    r_max = max(factor * b0_delta * gains.time_constant_s, ENVELOPE_MIN_YAW_RATE_RAD_S)
+    f_max = factor * (2.0 * r_max / gains.time_constant_s + b0_delta)
+    return EsoEnvelope(r_max, f_max, rudder_max_rad)
 
 
 @dataclass(frozen=True)
@@ -80,8 +117,10 @@ def check_observer(gains: EsoGains, allow_unstable: bool) -> None:
 class HeadingObserver:
     """LESO or PESO, per gains.power; one explicit Euler step per update."""
 
-    def __init__(self, gains: EsoGains) -> None:
+    def __init__(self, gains: EsoGains, envelope: EsoEnvelope = EsoEnvelope()) -> None:
         self.gains = gains
+        self.envelope = envelope
+        self.envelope_resets = 0          # re-seeds because an estimate left the envelope
         self.estimate = EsoEstimate(0.0, 0.0, 0.0)
         self.reset(0.0)
 
@@ -101,5 +140,12 @@ class HeadingObserver:
         z1n = z1 + dt * (z2 - g.k1_per_s * phi)
         z2n = z2 + dt * (z3 - g.k2_per_s2 * phi + g.b0_per_s2 * rudder_applied_rad - z2 / g.time_constant_s)
         z3n = z3 + dt * (-g.k3_per_s3 * phi)
+        env = self.envelope
+        if not (abs(z2n) <= env.yaw_rate_max_rad_s and abs(z3n) <= env.disturbance_max_rad_s2
+                and math.isfinite(z1n)):                 # NaN fails every comparison
+            self.envelope_resets += 1
+            lim = env.rudder_max_rad
+            self.reset(heading_meas_rad, 0.0, clamp(rudder_applied_rad, -lim, lim) if lim < math.inf else 0.0)
+            return self.estimate
         self.estimate = EsoEstimate(wrap_pi(z1n), z2n, z3n)
         return self.estimate

@@ -6,7 +6,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot.control.eso import EsoGains, HeadingObserver, auto_linear_zone, check_observer
+from autopilot.control.eso import (EsoEnvelope, EsoGains, HeadingObserver, auto_linear_zone, check_observer,
+                                   physical_envelope)
 from autopilot.control.params import HeadingParams
 from autopilot.types import ServoLimits
 from autopilot.units import clamp, rate_limited_step, wrap_pi
@@ -68,7 +69,11 @@ class AdrcHeadingController:
         self.params = params
         gains = eso_gains(params, sample_s)
         check_observer(gains, params.allow_unstable_observer)
-        self.observer = HeadingObserver(gains)
+        # allow_unstable_observer is for research (the paper's printed gains): there a
+        # divergence must show as one, so the envelope is lifted too (docs/controller.md)
+        envelope = EsoEnvelope() if params.allow_unstable_observer else \
+            physical_envelope(gains, limits.angle_max_rad)
+        self.observer = HeadingObserver(gains, envelope)
         self._shaper = _RudderShaper(limits, params.command_filter_s)
         self._psi_d_prev: float | None = None
         self._psi_d_rate = 0.0

@@ -14,6 +14,14 @@ frames and sends what is due. `start()` runs the same in a background thread ins
 
 The command is clamped to the configured rudder limits right before encoding, whatever
 the caller passed (a non-finite command keeps the last finite one).
+
+CAN has no authentication, so the servo's Status is checked for plausibility before it is
+taken as feedback (issue 9, defect 4; docs/can.md): an angle beyond the limit plus
+`feedback_angle_margin_deg`, or one farther from the last plausible feedback than the servo
+could have turned since (`feedback_rate_factor` x the rate limit x the time between their
+receipts, plus `feedback_jump_margin_deg`), is counted in `rx_status_implausible` and raises
+FEEDBACK_IMPLAUSIBLE for `implausible_hold_s`; meanwhile `control_feedback` is a rate-limited
+model of the command instead, so the heading observer is never fed the forgery.
 """
 from __future__ import annotations
 
@@ -44,6 +52,7 @@ class CanServoFault(Enum):
     SERVO_UNHEALTHY = "servo_unhealthy"     # servo NodeStatus health WARNING/ERROR/CRITICAL
     SERVO_OFFLINE = "servo_offline"         # no servo NodeStatus for 3 s, or mode OFFLINE
     BUS_ERROR = "bus_error"                 # send/receive failure or CAN error frames
+    FEEDBACK_IMPLAUSIBLE = "feedback_implausible"  # a Status beyond the angle or rate the servo has
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,10 @@ class CanServoConfig:
     tracking_tolerance_deg: float = 2.0   # allowed lag behind a rate-limited servo model
     tracking_slack_s: float = 1.0     # ...for this long before TRACKING_ERROR
     bus_error_hold_s: float = 1.0     # BUS_ERROR stays this long after the last error
+    feedback_angle_margin_deg: float = 2.0   # a Status beyond the angle limit + this is implausible
+    feedback_rate_factor: float = 1.5        # ... or moving faster than this x the rate limit
+    feedback_jump_margin_deg: float = 1.0    # ... plus this (receipt jitter, quantisation)
+    implausible_hold_s: float = 2.0   # FEEDBACK_IMPLAUSIBLE stays this long after the last one
     node_name: str = "org.shipautopilot.autopilot"
 
     def __post_init__(self) -> None:
@@ -84,8 +97,11 @@ class CanServoConfig:
             raise ConfigError(f"can_servo.command_rate_hz={self.command_rate_hz}: expected 1..200")
         if not 0.1 <= self.safety_rate_hz <= 10.0:
             raise ConfigError(f"can_servo.safety_rate_hz={self.safety_rate_hz}: expected 0.1..10")
+        if not 1.0 <= self.feedback_rate_factor <= 10.0:
+            raise ConfigError(f"can_servo.feedback_rate_factor={self.feedback_rate_factor}: expected 1..10")
         for name in ("feedback_timeout_s", "servo_offline_timeout_s", "tracking_slack_s",
-                     "bus_error_hold_s", "tracking_tolerance_deg"):
+                     "bus_error_hold_s", "tracking_tolerance_deg", "feedback_angle_margin_deg",
+                     "feedback_jump_margin_deg", "implausible_hold_s"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"can_servo.{name}={getattr(self, name)}: expected > 0")
 
@@ -98,6 +114,7 @@ class CanServoStats:
     rx_undecodable: int = 0           # datagrams the interface could not unpack
     rx_status: int = 0                # Status of our actuator with a position
     rx_status_other: int = 0          # Status of another actuator, or position NaN
+    rx_status_implausible: int = 0    # Status of our actuator beyond the servo's angle or rate
     rx_servo_node_status: int = 0
     tx_commands: int = 0
     tx_node_status: int = 0
@@ -108,6 +125,7 @@ class CanServoStats:
     handler_errors: int = 0           # decoded transfers whose handling raised (dropped)
     commands_nonfinite: int = 0       # upstream commands replaced by the last finite one
     commands_clamped: int = 0         # encodings the limit clamp changed
+    faults_raised: int = 0            # faults that became active (each raise once)
     last_command_tx_s: float | None = None   # clock time of the last ArrayCommand sent
     last_command_wire: float | None = None   # its value as encoded (unitless or rad)
 
@@ -181,6 +199,10 @@ class CanServoAdapter:
         self._faults: frozenset[CanServoFault] = frozenset()
         self._track_bad_since_s: float | None = None
         self._last_bus_error_s: float | None = None
+        self._last_implausible_s: float | None = None
+        self._last_implausible_log_s = -math.inf
+        self._model_rad: float | None = None      # rate-limited model of the command (control_feedback)
+        self._model_stamp_s = 0.0
 
     # -- public API ----------------------------------------------------------------------
 
@@ -214,6 +236,16 @@ class CanServoAdapter:
     def feedback(self) -> RudderFeedback | None:
         """The servo's last reported angle with its receipt stamp, or None before any."""
         return self._feedback
+
+    @property
+    def control_feedback(self) -> RudderFeedback | None:
+        """The rudder applied as the controller should take it (module doc): the servo's
+        feedback, or while FEEDBACK_IMPLAUSIBLE the rate-limited model of the command with
+        healthy False; None before any feedback."""
+        fb = self._feedback
+        if fb is None or CanServoFault.FEEDBACK_IMPLAUSIBLE not in self._faults or self._model_rad is None:
+            return fb
+        return RudderFeedback(self._model_rad, self._model_stamp_s, healthy=False)
 
     @property
     def faults(self) -> frozenset[CanServoFault]:
@@ -363,10 +395,19 @@ class CanServoAdapter:
             if int(st.actuator_id) != self.cfg.actuator_id or not math.isfinite(pos):
                 self._stats.rx_status_other += 1
                 return
+            angle = wire_to_angle(pos, self.cfg.starboard_positive)
+            why = self._implausible(angle, now_s)
+            if why:
+                self._stats.rx_status_implausible += 1
+                self._last_implausible_s = now_s
+                if now_s - self._last_implausible_log_s >= 5.0:
+                    self._last_implausible_log_s = now_s
+                    log.warning("servo Status %.4g rad rejected: %s (%d so far)", angle, why,
+                                self._stats.rx_status_implausible)
+                return
             self._stats.rx_status += 1
             healthy = self._servo_health in (None, wire.HEALTH_OK)
-            self._feedback = RudderFeedback(wire_to_angle(pos, self.cfg.starboard_positive),
-                                            now_s, healthy)
+            self._feedback = RudderFeedback(angle, now_s, healthy)
         elif cid.data_type_id == wire.DTID_NODE_STATUS:
             ns = got.payload
             self._stats.rx_servo_node_status += 1
@@ -379,6 +420,20 @@ class CanServoAdapter:
                 self._send(wire.make_node_info_request(), self.cfg.service_priority,
                            ("req", wire.STID_GET_NODE_INFO, self.cfg.servo_node_id), now_s,
                            dest=self.cfg.servo_node_id, request=True, counter="tx_node_info")
+
+    def _implausible(self, angle_rad: float, now_s: float) -> str:
+        """Why a Status angle [rad] cannot be the servo's (module doc), or "" when it can."""
+        cfg, lim = self.cfg, self.limits
+        if abs(angle_rad) > lim.angle_max_rad + math.radians(cfg.feedback_angle_margin_deg):
+            return f"beyond the {lim.angle_max_deg:g} deg limit"
+        fb = self._feedback
+        if fb is not None:
+            allowed = (cfg.feedback_rate_factor * lim.rate_max_rad_s * max(now_s - fb.stamp_s, 0.0)
+                       + math.radians(cfg.feedback_jump_margin_deg))
+            if abs(angle_rad - fb.angle_rad) > allowed:
+                return (f"moved {math.degrees(angle_rad - fb.angle_rad):.1f} deg in "
+                        f"{now_s - fb.stamp_s:.3f} s, faster than the {lim.rate_max_deg_s:g} deg/s servo")
+        return ""
 
     def _answer_node_info(self, cid: CanId, transfer_id: int, now_s: float) -> None:
         health = wire.HEALTH_WARNING if self._faults else wire.HEALTH_OK
@@ -467,13 +522,34 @@ class CanServoAdapter:
             faults.add(CanServoFault.BUS_ERROR)
         if self._tracking_bad(now_s, fb, stale):
             faults.add(CanServoFault.TRACKING_ERROR)
+        if self._last_implausible_s is not None and \
+                now_s - self._last_implausible_s <= cfg.implausible_hold_s:
+            faults.add(CanServoFault.FEEDBACK_IMPLAUSIBLE)
+        self._step_model(now_s, fb, CanServoFault.FEEDBACK_IMPLAUSIBLE in faults)
         new = frozenset(faults)
         if new != self._faults:
+            self._stats.faults_raised += len(new - self._faults)
             for f in new - self._faults:
                 log.warning("CAN servo fault raised: %s", f.value)
             for f in self._faults - new:
                 log.info("CAN servo fault cleared: %s", f.value)
             self._faults = new
+
+    def _step_model(self, now_s: float, fb: RudderFeedback | None, implausible: bool) -> None:
+        """Advance the command model: anchored at the feedback while it is trusted, else
+        slewing toward the command at the rate limit (what a healthy servo would do)."""
+        dt = max(now_s - self._model_stamp_s, 0.0)
+        self._model_stamp_s = now_s
+        if fb is None:
+            return
+        if not implausible or self._model_rad is None:
+            self._model_rad = fb.angle_rad
+            return
+        lim = self.limits
+        step = lim.rate_max_rad_s * dt
+        target = self.commanded_rad if self._commanding else self._model_rad
+        self._model_rad = clamp(self._model_rad + clamp(target - self._model_rad, -step, step),
+                                -lim.angle_max_rad, lim.angle_max_rad)
 
     def _tracking_bad(self, now_s: float, fb: RudderFeedback | None, stale: bool) -> bool:
         """Feedback farther from the command than a rate-limited servo model (started

@@ -23,7 +23,8 @@ from autopilot.clock import ManualClock, SimFollowerClock
 from autopilot.config import AutopilotConfig
 from autopilot.geo import LocalFrame
 from autopilot.links.can_bus import CanBusConfig, open_bus
-from autopilot.links.can_servo import CanServoAdapter
+from autopilot import dronecan_wire as wire
+from autopilot.links.can_servo import CanServoAdapter, CanServoFault
 from autopilot.links.mavlink_nav import MavlinkNavConfig, MavlinkNavSource
 from autopilot.mavlink_wire import mavutil
 from autopilot.mission import MissionStore
@@ -42,6 +43,7 @@ class Rig:
     """The control part of the app, stepped like the loop does: read links, CAN, control."""
 
     def __init__(self, channel: str) -> None:
+        self.channel = channel
         self.cfg = AutopilotConfig()
         self.clock = ManualClock(100.0)
         self.frame = LocalFrame(*ORIGIN)
@@ -79,7 +81,7 @@ class Rig:
         self.send_nav()
         self.node.service(now, dt)
         self.servo.service(now)
-        self.part.rudder.observe(self.servo.feedback, healthy=not self.servo.faults)
+        self.part.rudder.observe(self.servo.control_feedback, healthy=not self.servo.faults)
         return self.part.task.step()
 
     def start_rtl(self) -> None:
@@ -143,7 +145,7 @@ def test_a_stalled_loop_runs_each_task_once_then_keeps_its_phase():
     clock.advance(3.05)                   # the process was paused for 3.05 s
     assert sched.run_due() == 4           # once each: no burst of the 610 missed read_links
     assert sched.run_due() == 0           # and not again at the same instant
-    assert counts == {"read_links": 2, "can_servo": 2, "control": 2, "watch_nav": 2}
+    assert counts == {"read_links": 2, "can_servo": 2, "control": 2, "watch": 2}
     assert sched.next_due_s["control"] == pytest.approx(3.1)      # on the old 10 Hz grid
 
 
@@ -152,7 +154,7 @@ def test_the_control_task_follows_its_own_clock():
     cfg = AutopilotConfig()
     wall, sim = ManualClock(), SimFollowerClock()
     tasks, counts = _counting_tasks(cfg, {"read_links": wall, "can_servo": wall, "control": sim,
-                                          "watch_nav": wall})
+                                          "watch": wall})
     sched = Scheduler(tasks, idle_clock=wall)
     for frame in range(100):              # 1 s of wall time at 4x: a 40 ms frame per 10 ms
         sim.observe(0.04 * frame)
@@ -251,3 +253,31 @@ def test_a_bad_controller_output_is_clamped_and_counted(rig, bad_rad, expected, 
     rig.servo.service(rig.clock.now())
     assert rig.servo.stats.commands_nonfinite == 0            # nothing non-finite reached the link
     assert rig.servo.commanded_rad == pytest.approx(sent_rad)
+
+
+def test_a_forged_servo_status_does_not_reach_the_heading_observer(rig):
+    # issue 9, defect 4: Status 65504 rad from the servo's node id drove r_hat from -0.6 to
+    # 7,002 deg/s, still over 3,000 deg/s 43 s after the forgery stopped; rudder pinned, no fault
+    rig.start_rtl()
+    r_before = abs(rig.part.ctx.last_output.r_hat_rad_s)
+    forger = open_bus(CanBusConfig(interface="virtual", channel=rig.channel))   # anyone on the bus
+    tids = wire.TransferIdCounter()
+    r_hat, demands = [], []
+    try:
+        for _ in range(50):                                       # 5 s of forgeries at 10 Hz
+            for f in wire.encode_transfer(wire.make_status(0, 65504.0), 20, tids.next("st"),
+                                          wire.PRIORITY_MEDIUM):
+                forger.send(f)
+            demands.append(rig.tick())
+            r_hat.append(rig.part.ctx.last_output.r_hat_rad_s)
+    finally:
+        forger.close()
+    assert CanServoFault.FEEDBACK_IMPLAUSIBLE in rig.servo.faults
+    assert rig.servo.stats.rx_status_implausible == 50
+    assert max(abs(math.degrees(r)) for r in r_hat) < 2.0, max(r_hat)
+    lim = rig.cfg.controller.rudder.angle_max_rad
+    assert all(abs(d) <= lim for d in demands)
+    for _ in range(30):                                           # 3 s after the forgery stopped
+        rig.tick()
+    assert not {CanServoFault.FEEDBACK_IMPLAUSIBLE} & rig.servo.faults
+    assert abs(rig.part.ctx.last_output.r_hat_rad_s) < r_before + math.radians(1.0)

@@ -81,3 +81,50 @@ def test_reset_is_steady_state_seed():
     assert obs.estimate.heading_rad == 0.5
     # r' = 0 at the seed: -r/T + b0 delta + f_hat = 0
     assert -0.002 / T_S + B0 * 0.1 + obs.estimate.disturbance_rad_s2 == pytest.approx(0.0, abs=1e-12)
+
+
+# --- the physical envelope (issue 9, defect 4) ------------------------------------------------
+def _bounded_observer():
+    from autopilot.control.eso import physical_envelope
+    w0 = 0.2
+    gains = EsoGains(3 * w0, 3 * w0 ** 2, w0 ** 3, B0, T_S)
+    return HeadingObserver(gains, physical_envelope(gains, math.radians(35.0)))
+
+
+def test_envelope_follows_the_design_model():
+    from autopilot.control.eso import physical_envelope
+    gains = EsoGains(0.6, 0.12, 0.008, B0, T_S)
+    env = physical_envelope(gains, math.radians(35.0), factor=4.0)
+    k_delta = K_PER_S * math.radians(35.0)                    # steady yaw rate at full rudder
+    assert env.yaw_rate_max_rad_s == pytest.approx(4.0 * k_delta)
+    assert env.disturbance_max_rad_s2 == pytest.approx(4.0 * (2.0 * 4.0 * k_delta / T_S + B0 * math.radians(35.0)))
+
+
+def test_implausible_rudder_feedback_re_seeds_instead_of_running_away():
+    # a forged servo Status of 65504 rad drove r_hat to 7,000 deg/s, still > 3,000 deg/s 43 s later
+    obs = _bounded_observer()
+    for _ in range(100):
+        obs.update(0.0, 0.0, 0.1)
+    assert obs.envelope_resets == 0
+    for _ in range(50):
+        est = obs.update(0.0, 65504.0, 0.1)
+        assert abs(est.yaw_rate_rad_s) <= obs.envelope.yaw_rate_max_rad_s
+        assert abs(est.disturbance_rad_s2) <= obs.envelope.disturbance_max_rad_s2
+    assert obs.envelope_resets >= 1
+    for _ in range(10):                                        # the forgery stops: back at once
+        est = obs.update(0.0, 0.0, 0.1)
+    assert abs(math.degrees(est.yaw_rate_rad_s)) < 1.0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_input_re_seeds(bad):
+    obs = _bounded_observer()
+    est = obs.update(0.3, bad, 0.1)
+    assert math.isfinite(est.yaw_rate_rad_s) and math.isfinite(est.disturbance_rad_s2)
+    assert est.heading_rad == pytest.approx(0.3) and obs.envelope_resets == 1
+
+
+def test_a_normal_turn_stays_inside_the_envelope():
+    obs = _bounded_observer()
+    nomoto_run(obs, 2e-4, math.radians(35.0), 600.0)           # full rudder for 10 min, with a disturbance
+    assert obs.envelope_resets == 0

@@ -442,3 +442,71 @@ def test_both_nodes_answer_get_node_info(rig, channel):
                 names[got.can_id.source_node_id] = (str(got.payload.name), got.transfer_id)
     assert names == {10: ("org.shipautopilot.autopilot", 5),
                      20: ("org.shipautopilot.sim_rudder_servo", 5)}
+
+
+# -- plausibility of the servo's feedback (issue 9, defect 4) ---------------------------------
+
+class Forger:
+    """Sends actuator Status frames with the servo's node id from another bus handle (CAN
+    has no authentication: anyone can)."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = vbus(channel)
+        self.tids = wire.TransferIdCounter()
+
+    def status(self, angle_rad: float) -> None:
+        for f in wire.encode_transfer(wire.make_status(0, angle_rad), 20, self.tids.next("st"),
+                                      wire.PRIORITY_MEDIUM):
+            self.bus.send(f)
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+@pytest.mark.parametrize("forged_rad", [100.0, -100.0, 65504.0, math.radians(36.0 + 3.0)])
+def test_status_beyond_the_angle_limit_is_a_fault_not_feedback(rig, channel, forged_rad):
+    # any finite angle was taken as feedback: r_hat went to 7,000 deg/s, no fault, no log
+    rig.adapter.command(math.radians(10.0))
+    rig.run(3.0)
+    good = rig.adapter.feedback.angle_rad
+    forger = Forger(channel)
+    try:
+        for _ in range(20):
+            forger.status(forged_rad)
+            rig.run(0.05)
+        st = rig.adapter.stats
+        assert st.rx_status_implausible == 20
+        assert CanServoFault.FEEDBACK_IMPLAUSIBLE in rig.adapter.faults
+        fb = rig.adapter.feedback
+        assert abs(fb.angle_rad) <= LIM.angle_max_rad and abs(fb.angle_rad - good) < math.radians(5.0)
+        ctl = rig.adapter.control_feedback
+        assert ctl is not None and not ctl.healthy
+        assert abs(ctl.angle_rad) <= LIM.angle_max_rad            # the command model
+    finally:
+        forger.close()
+    rig.run(3.0)                                                   # the forgery stopped
+    assert CanServoFault.FEEDBACK_IMPLAUSIBLE not in rig.adapter.faults
+    assert rig.adapter.control_feedback.healthy
+
+
+def test_status_moving_faster_than_the_servo_can_is_rejected(rig, channel):
+    rig.adapter.command(0.0)
+    rig.run(2.0)
+    forger = Forger(channel)
+    try:
+        forger.status(math.radians(20.0))           # 20 deg away 10 ms after a real Status at 0
+        rig.run(0.05)
+    finally:
+        forger.close()
+    assert rig.adapter.stats.rx_status_implausible == 1
+    assert abs(rig.adapter.feedback.angle_rad) < math.radians(0.5)
+    assert CanServoFault.FEEDBACK_IMPLAUSIBLE in rig.adapter.faults
+
+
+def test_a_real_servo_is_never_implausible(rig):
+    for cmd_deg in (35.0, -35.0, 12.0, -80.0, 0.0):
+        rig.adapter.command(math.radians(cmd_deg))
+        rig.run(16.0)
+    st = rig.adapter.stats
+    assert st.rx_status_implausible == 0 and st.rx_status > 1000
+    assert not rig.adapter.faults
