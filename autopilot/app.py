@@ -15,6 +15,8 @@ task on its own clock, and sleeps on the wall clock; ControlTask is the control 
 its fault handling (gap re-seed, fault -> HOLD, non-finite demand -> amidships, counted).
 
 Shutdown on SIGINT/SIGTERM: rudder amidships first (sent on the bus), then close links.
+An unexpected exception goes through the crash guard (autopilot/guard.py): logged and
+counted, rudder amidships until the servo confirms it, then exit status 70.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -33,6 +36,7 @@ from autopilot.clock import Clock, MonotonicClock, SimFollowerClock
 from autopilot.config import AutopilotConfig, config_from_mapping
 from autopilot.configio import ConfigError, load_yaml, parse_sets, replace_dotted
 from autopilot.control.path_controller import PathController
+from autopilot.guard import Notifier, previous_crashes, run_guarded
 from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
 from autopilot.links.mavlink_nav import MavlinkNavSource
@@ -116,9 +120,11 @@ def build_control(cfg: AutopilotConfig, mission: MissionStore, nav: NavInput, se
 class Autopilot:
     """All the parts, built from one config; `run()` is the loop."""
 
-    def __init__(self, cfg: AutopilotConfig, wall_clock: Clock | None = None) -> None:
+    def __init__(self, cfg: AutopilotConfig, wall_clock: Clock | None = None,
+                 notify_socket: str | None = None) -> None:
         self.cfg = cfg
         self.wall = wall_clock or MonotonicClock()
+        self.notifier = Notifier(notify_socket, self.wall)      # systemd keep-alive (guard.py)
         if cfg.nav.clock == "sim":
             sim = SimFollowerClock()
             self.control_clock: Clock = sim
@@ -146,6 +152,7 @@ class Autopilot:
         part = build_control(cfg, self.mission, self.nav, self.servo, self.control_clock)
         self.controller, self.ctx, self.manager = part.controller, part.ctx, part.manager
         self.rudder, self.control_task = part.rudder, part.task
+        self.control_task.after_step = self.notifier.keep_alive   # a loop that stops stepping is restarted
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
         self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
@@ -219,14 +226,23 @@ class Autopilot:
         return Scheduler([Task(name, hz, work[name][1], work[name][0]) for name, hz in rate_table(self.cfg)],
                          idle_clock=self.wall)
 
-    def run(self) -> None:
-        """Run the tasks at their rates until stop(); then shut down cleanly."""
+    def loop(self) -> None:
+        """Run the tasks at their rates until stop() (exceptions propagate: autopilot/guard.py)."""
         sched = self.scheduler()
         self.ctx.text(SEV_INFO, "Autopilot started")
+        crashes = previous_crashes(self.cfg.state_dir)
+        if crashes:
+            log.warning("%d crash(es) recorded in %s/crashes.json", crashes, self.cfg.state_dir)
+            self.ctx.text(SEV_WARNING, f"Restarted after a crash ({crashes} so far)")
+        self.notifier.notify("READY=1")
+        while not self._stop:
+            sched.run_due()
+            sched.idle()
+
+    def run(self) -> None:
+        """Run the tasks at their rates until stop(); then shut down cleanly."""
         try:
-            while not self._stop:
-                sched.run_due()
-                sched.idle()
+            self.loop()
         finally:
             self.shutdown()
 
@@ -246,7 +262,7 @@ class Autopilot:
                 self.wall.sleep_until(self.wall.now() + 0.02)
         except Exception:   # noqa: BLE001  (closing must go on whatever happened)
             log.exception("rudder amidships at shutdown")
-        for close in (self.vehicle.close, self.nav.close, self.servo.close):
+        for close in (self.vehicle.close, self.nav.close, self.servo.close, self.notifier.close):
             try:
                 close()
             except Exception:   # noqa: BLE001
@@ -268,19 +284,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config value, e.g. --set mavlink.sysid=2")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--sd-notify", action="store_true",
+                   help="send READY=1 and WATCHDOG=1 to systemd's $NOTIFY_SOCKET (Type=notify units)")
     args = p.parse_args(argv)
     logging.basicConfig(level=getattr(logging, args.log_level.upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         cfg = build_config(args.config, args.set)
-        app = Autopilot(cfg)
+        # the one environment read: systemd's notification socket, only when asked to (--sd-notify)
+        app = Autopilot(cfg, notify_socket=os.environ.get("NOTIFY_SOCKET") if args.sd_notify else None)
     except (ConfigError, CanBusError) as err:
         print(f"autopilot: {err}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, app.stop)
     signal.signal(signal.SIGTERM, app.stop)
-    app.run()
-    return 0
+    return run_guarded(app, cfg.controller.rudder)      # an unexpected exception: EXIT_CRASH
 
 
 if __name__ == "__main__":

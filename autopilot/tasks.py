@@ -165,6 +165,7 @@ class ControlTask:
         self.period_s = period_s
         self.max_gap_s = max_gap_s
         self.stats = ControlTaskStats()
+        self.after_step: Callable[[], None] | None = None   # e.g. the service watchdog's keep-alive
         self._last_s: float | None = None       # clock time of the previous step
         self._last_nav_s: float | None = None   # clock time of the previous step with a position
 
@@ -206,6 +207,8 @@ class ControlTask:
         lim = self.rudder.angle_max_rad
         self.rudder.command_rad = clamp(angle, -lim, lim)
         self.servo.command(self.rudder.command_rad)
+        if self.after_step is not None:
+            self.after_step()
         return self.rudder.command_rad
 
     def _reseed(self, nav: NavState, gap_s: float, applied_rad: float) -> None:

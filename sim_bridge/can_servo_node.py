@@ -8,10 +8,14 @@ and right after each accepted command so the autopilot sees it react without wai
 period), `uavcan.protocol.NodeStatus` at 1 Hz, and answers `uavcan.protocol.GetNodeInfo`.
 
 Command timeout (docs/can.md): when no valid command arrived for `command_timeout_s`,
-the node HOLDS ITS LAST ANGLE (it stops moving where it is) and reports NodeStatus
-health WARNING with vendor code bit 0 set, until commands return. A real installation
-may prefer "release" or "midships"; for the simulator, hold is the choice that makes a
-lost link visible in the track without adding a manoeuvre of its own.
+the node reports NodeStatus health WARNING with vendor code bit 0 set, until commands
+return, and does what `on_command_loss` says:
+
+- "hold" (default): it stops moving where it is, as steering gears do (IMO resolution
+  MSC.137(76) asks a steering gear to keep its rudder; a lost link shows in the track
+  without a manoeuvre of the simulator's own);
+- "centre": it returns to amidships at its rate limit (the servo's own last defence when
+  the autopilot dies without a word: SIGKILL, power cut; docs/reliability.md).
 
 Time is passed in: `service(now_s, dt)` drains the bus, applies commands, steps the
 servo by dt and publishes what is due, so the full simulator can embed the node and
@@ -54,7 +58,8 @@ class CanServoNodeConfig:
     status_on_command: bool = True        # also publish Status right after each command
     status_priority: int = 24             # as AP_Periph
     node_status_priority: int = 31
-    command_timeout_s: float = 0.5        # then hold the last angle, health WARNING
+    command_timeout_s: float = 0.5        # then on_command_loss, health WARNING
+    on_command_loss: Literal["hold", "centre"] = "hold"   # keep the angle, or go amidships at the rate
     starboard_positive: bool = True       # wire sign convention (must match the autopilot)
     fault: Fault = "none"
     fault_after_s: float = 0.0            # fault becomes active this long after start
@@ -72,6 +77,8 @@ class CanServoNodeConfig:
             raise ConfigError(f"command_timeout_s={self.command_timeout_s}: expected > 0")
         if not 0.0 < self.slow_rate_factor < 1.0:
             raise ConfigError(f"slow_rate_factor={self.slow_rate_factor}: expected (0, 1)")
+        if self.on_command_loss not in ("hold", "centre"):
+            raise ConfigError(f"on_command_loss={self.on_command_loss!r}: expected hold|centre")
         if self.fault not in ("none", "stuck", "slow", "silent"):
             raise ConfigError(f"fault={self.fault!r}: expected none|stuck|slow|silent")
 
@@ -284,9 +291,11 @@ class CanServoNode:
         if now_s - self._last_command_s > self.cfg.command_timeout_s:
             self._timed_out = True
             self._stats.timeouts += 1
-            self.servo.command(self.servo.angle_rad)     # hold where it is
-            log.warning("servo node: no command for %.2f s, holding %.2f deg",
-                        now_s - self._last_command_s, math.degrees(self.servo.angle_rad))
+            centre = self.cfg.on_command_loss == "centre"
+            self.servo.command(0.0 if centre else self.servo.angle_rad)   # amidships, or hold where it is
+            log.warning("servo node: no command for %.2f s, %s %.2f deg", now_s - self._last_command_s,
+                        "returning to centre from" if centre else "holding",
+                        math.degrees(self.servo.angle_rad))
 
     def _health(self) -> int:
         return wire.HEALTH_WARNING if self._timed_out else wire.HEALTH_OK

@@ -45,6 +45,8 @@ def add_servo_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="accept commands only from this node (0: any)")
     p.add_argument("--status-rate-hz", type=float, default=_NODE.status_rate_hz)
     p.add_argument("--command-timeout-s", type=float, default=_NODE.command_timeout_s)
+    p.add_argument("--on-command-loss", choices=["hold", "centre"], default=_NODE.on_command_loss,
+                   help="after the command timeout: keep the angle (steering gears) or go amidships")
     p.add_argument("--starboard-negative", action="store_true",
                    help="wire convention: positive angle = port rudder")
     p.add_argument("--fault", choices=["none", "stuck", "slow", "silent"], default="none")
@@ -74,6 +76,7 @@ def run_servo(args: argparse.Namespace) -> int:
             actuator_id=args.actuator_id,
             status_rate_hz=args.status_rate_hz,
             command_timeout_s=args.command_timeout_s,
+            on_command_loss=args.on_command_loss,
             starboard_positive=not args.starboard_negative,
             fault=args.fault,
             fault_after_s=args.fault_after_s)

@@ -275,6 +275,27 @@ def test_servo_holds_its_angle_on_command_timeout(rig):
     assert CanServoFault.SERVO_UNHEALTHY not in rig.adapter.faults
 
 
+def test_servo_set_to_centre_returns_amidships_at_its_rate_on_command_timeout(channel):
+    r = Rig(channel, node_cfg=CanServoNodeConfig(on_command_loss="centre"))
+    try:
+        r.adapter.command(math.radians(35.0))
+        r.run(8.0)
+        assert math.degrees(r.node.angle_rad) == pytest.approx(35.0, abs=0.1)
+        r.adapter.release()                       # the autopilot goes silent (e.g. SIGKILL)
+        r.run(0.5 + 3.0)
+        assert r.node.timed_out
+        assert math.degrees(r.node.angle_rad) == pytest.approx(35.0 - 5.0 * 3.0, abs=0.3)   # at 5 deg/s
+        r.run(5.0)
+        assert r.node.angle_rad == 0.0
+    finally:
+        r.close()
+
+
+def test_command_loss_setting_is_checked():
+    with pytest.raises(ConfigError, match="on_command_loss"):
+        CanServoNodeConfig(on_command_loss="release")
+
+
 # -- faults ----------------------------------------------------------------------------
 
 def first_fault_time(r: Rig, fault: CanServoFault, seconds: float) -> float | None:
