@@ -155,3 +155,46 @@ def test_a_dying_simulator_is_named_with_its_log(tmp_path):
     scenario = load_scenario(SCENARIO, TWO_LEGS + [("environment.wind.no_such_key", 1.0)])
     with pytest.raises(SitlError, match=r"simulator exited with code 2.*sim\.log"):
         run_sitl(scenario, tmp_path, speed=SPEED, startup_timeout_s=20.0)
+
+
+def _children_with(marker: str) -> list[int]:
+    """pids of processes whose command line names marker (this test's own out dir)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                if marker in (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    pids.append(int(proc.name))
+            except OSError:
+                continue
+    return pids
+
+
+def test_a_dead_autopilot_is_reported_and_the_run_stops(tmp_path):
+    # issue 9, defect 3: the orchestrator names the dead child and stops the other one
+    import os
+    import signal
+
+    out = tmp_path / "run"
+    marker = str(out / "autopilot.yaml")
+    killed: list[float] = []
+
+    def kill_autopilot_when_sailing() -> None:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and not killed:
+            time.sleep(0.2)
+            if (out / "autopilot.log").exists() and "mode AUTO" in (out / "autopilot.log").read_text(errors="replace"):
+                time.sleep(1.0)
+                for pid in _children_with(marker):          # the run's own autopilot child
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(time.monotonic())
+
+    scenario = load_scenario(SCENARIO, TWO_LEGS)
+    killer = threading.Thread(target=kill_autopilot_when_sailing, daemon=True)
+    killer.start()
+    with pytest.raises(SitlError, match=r"autopilot exited with code -9.*autopilot\.log"):
+        run_sitl(scenario, out, speed=SPEED, startup_timeout_s=30.0)
+    t_raised = time.monotonic()
+    killer.join(5.0)
+    assert killed and t_raised - killed[0] < 3.0                 # seen within the 1 s check
+    assert _children_with(str(out)) == []                        # the simulator was stopped too
