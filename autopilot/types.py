@@ -49,6 +49,15 @@ class NavState:
     yaw_rate_rad_s: float | None = None
     u_mps: float | None = None      # body surge, when a source gives it
     v_mps: float | None = None      # body sway (starboard positive), when given
+    # where heading_rad comes from: "true" a heading sensor (compass, attitude), "cog" course
+    # over ground standing in for it (degraded: configured, above a speed), "none" no heading
+    # (position only: heading_rad is not to be steered by; modes that steer refuse)
+    heading_kind: str = "true"
+
+    @property
+    def has_heading(self) -> bool:
+        """True when heading_rad may be steered by (a sensor's, or COG as configured)."""
+        return self.heading_kind != "none"
 
     @property
     def sideslip_rad(self) -> float:

@@ -42,6 +42,8 @@ class ModeManager:
             return False, f"mode {number} not supported"
         if new.requires_position and nav is None:
             return False, f"{new.name}: no position"
+        if new.requires_position and not nav.has_heading:       # modes that steer need a heading
+            return False, f"{new.name}: no heading (position only)"
         try:
             entered = new.enter(nav)
         except (ValueError, RuntimeError, ArithmeticError) as err:   # e.g. a degenerate path
@@ -146,9 +148,10 @@ class ModeManager:
         self.ctx.rudder_applied_rad = rudder_applied_rad
         if not self.armed:
             return RudderCommand(angle_rad=0.0, stamp_s=now_s)
-        if self.mode.requires_position and nav is None:
+        if self.mode.requires_position and (nav is None or not nav.has_heading):
             if not self._warned_no_nav:
-                self.ctx.text(SEV_WARNING, f"{self.mode.name}: no position, rudder amidships")
+                lost = "position" if nav is None else "heading"
+                self.ctx.text(SEV_WARNING, f"{self.mode.name}: no {lost}, rudder amidships")
                 self._warned_no_nav = True
             return RudderCommand(angle_rad=0.0, stamp_s=now_s)
         self._warned_no_nav = False

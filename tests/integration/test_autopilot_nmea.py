@@ -56,6 +56,7 @@ class GpsCompass(threading.Thread):
         self.lock = threading.Lock()
         self.sending = threading.Event()
         self.sending.set()
+        self.heading = True                     # False: a GPS without heading (no HDT/ROT)
         self._halt = threading.Event()
 
     def run(self) -> None:
@@ -66,8 +67,8 @@ class GpsCompass(threading.Thread):
                 t = time.strftime("%H%M%S", time.gmtime())
                 gga = nmea(f"GPGGA,{t},{lat},S,{lon},W,4,14,0.7,5.0,M,-5.0,M,1.0,0001")
                 self.sock.sendto(nmea(f"GPRMC,{t},A,{lat},S,{lon},W,0.0,,010125,,,R") + gga[:20], self.addr)
-                self.sock.sendto(gga[20:] + nmea(f"HEHDT,{HEADING_DEG:.2f},T") + nmea("HEROT,-6.0,A"),
-                                 self.addr)
+                compass = nmea(f"HEHDT,{HEADING_DEG:.2f},T") + nmea("HEROT,-6.0,A") if self.heading else b""
+                self.sock.sendto(gga[20:] + compass, self.addr)
             with self.lock:
                 queued, self.garbage = self.garbage, []
             for g in queued:
@@ -185,3 +186,29 @@ def test_huge_speed_sentences_neither_kill_nor_silence_the_process(vehicle):
     assert v.stop() == 0, v.log_text()[-3000:]
     stats = nav_stats_from_log(v.log_text())
     assert stats["rejected_by"] == {"speed": 10, "yaw rate": 5}
+
+
+def test_a_gps_without_heading_gives_position_and_auto_says_why(tmp_path):
+    # issue 9, defect 6: a GPS without heading gave no position at all (3 of 5 receiver logs)
+    v = VehicleProcess(tmp_path)
+    v.extra = {"nav": {"source": "nmea", "url": f"udpin:127.0.0.1:{v.nav_port}", "clock": "monotonic",
+                       "origin_lat_deg": None, "origin_lon_deg": None}}
+    v.start()
+    gps = GpsCompass(v.nav_port)
+    gps.heading = False
+    gps.start()
+    client = Client(v.gcs_port)
+    try:
+        client.wait_heartbeat()
+        m = client.recv("GLOBAL_POSITION_INT", 10.0)
+        assert m is not None and m.hdg == 65535                  # position, heading unknown
+        st = client.recv("SYS_STATUS", 3.0)
+        assert st.onboard_control_sensors_health & 0x20 and not st.onboard_control_sensors_health & 0x1000
+        ack = client.command(176, 1, 10)                          # AUTO
+        assert ack is not None and ack.result == 2                # DENIED
+        assert client.wait_until(lambda: any("no heading" in t for t in client.texts), 3.0), list(client.texts)
+    finally:
+        client.close()
+        gps.stop()
+        rc = v.stop()
+    assert rc == 0, v.log_text()[-3000:]

@@ -138,7 +138,9 @@ def sys_status(v: VehicleView) -> list[Any]:
     enabled = present if v.armed else _GPS | _YAW | _MOTORS
     health = 0
     if v.nav is not None:
-        health |= _GPS | _YAW | _XY
+        health |= _GPS | _XY
+        if v.nav.has_heading:
+            health |= _YAW
     if v.rudder_healthy:
         health |= _MOTORS
     return [M.MAVLink_sys_status_message(present, enabled, health, 0, 65535, -1, -1, 0, 0,
@@ -156,12 +158,13 @@ def global_position_int(v: VehicleView) -> list[Any]:
     ve = nav.sog_mps * math.sin(cog)
     return [M.MAVLink_global_position_int_message(sat_int(v.time_boot_ms, UINT32), sat_int(pos[0] * 1e7, INT32),
                                                   sat_int(pos[1] * 1e7, INT32), 0, 0, sat_int(vn * 100, INT16),
-                                                  sat_int(ve * 100, INT16), 0, _cdeg(nav.heading_rad))]
+                                                  sat_int(ve * 100, INT16), 0,
+                                                  _cdeg(nav.heading_rad) if nav.has_heading else 65535)]
 
 
 def attitude(v: VehicleView) -> list[Any]:
-    """ATTITUDE: yaw = heading [rad, -pi..pi], yawspeed [rad/s]."""
-    if v.nav is None:
+    """ATTITUDE: yaw = heading [rad, -pi..pi], yawspeed [rad/s]; nothing without a heading."""
+    if v.nav is None or not v.nav.has_heading:
         return []
     yaw = wrap_pi(v.nav.heading_rad) if math.isfinite(v.nav.heading_rad) else math.nan
     return [M.MAVLink_attitude_message(v.time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0,

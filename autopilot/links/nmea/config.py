@@ -27,6 +27,11 @@ class NmeaConfig:
     max_line_chars: int = 256               # longer sentences are rejected (82 is the standard's limit)
     variation_deg: float | None = None      # magnetic variation [deg, E positive] for HDM/HDG without one
     reconnect_s: float = 2.0                # TCP / serial: wait this long before reopening
+    # more NMEA inputs read into the same source (e.g. a separate compass on its own port); same URL forms
+    extra_urls: tuple[str, ...] = ()
+    # without a heading sensor, course over ground stands in for the heading above this SOG [m/s]
+    # (degraded: heading_kind "cog"); None: never (position flows without a heading)
+    heading_from_cog_min_sog_mps: float | None = None
 
     def __post_init__(self) -> None:
         ages = {"position_max_age_s": self.position_max_age_s, "heading_max_age_s": self.heading_max_age_s,
@@ -39,5 +44,8 @@ class NmeaConfig:
             raise ConfigError(f"nav.nmea.baud={self.baud}: expected > 0")
         if not 82 <= self.max_line_chars <= 4096:
             raise ConfigError(f"nav.nmea.max_line_chars={self.max_line_chars}: expected [82, 4096]")
+        if self.heading_from_cog_min_sog_mps is not None and not 0.5 <= self.heading_from_cog_min_sog_mps <= 50.0:
+            raise ConfigError(f"nav.nmea.heading_from_cog_min_sog_mps={self.heading_from_cog_min_sog_mps}: "
+                              "expected [0.5, 50] m/s (COG is noise when nearly stopped)")
         if self.variation_deg is not None and not -180.0 <= self.variation_deg <= 180.0:
             raise ConfigError(f"nav.nmea.variation_deg={self.variation_deg}: expected [-180, 180]")

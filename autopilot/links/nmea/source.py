@@ -2,9 +2,13 @@
 
 `NmeaNavSource` implements `autopilot.links.nav.NavSource`. It keeps the newest valid
 sample per quantity (position, SOG/COG, heading per priority rank, rate of turn), each
-with its receipt stamp from the control clock, and makes a NavState only when position
-and heading are both fresh; otherwise `latest()` returns None and `status` / `why` say
-which quantity is missing, stale or invalid (with counters in `stats`).
+with its receipt stamp from the control clock, and makes a NavState whenever the position
+is fresh: with `heading_kind` "true" when a heading is fresh too, "cog" when instead course
+over ground stands in for it (`nav.nmea.heading_from_cog_min_sog_mps`, above that speed),
+else "none" (position only: the modes that steer refuse, docs/nmea.md). Without a fresh
+position `latest()` returns None; `status` / `why` say which quantity is missing, stale or
+invalid (with counters in `stats`). More inputs (`nav.nmea.extra_urls`, e.g. a compass on
+its own port) feed the same samples.
 
 Heading priority with failover: rank 0 true heading (THS mode A, HDT) > rank 1 HDG with
 the variation in the sentence > rank 2 HDM, or HDG without variation, corrected with the
@@ -100,6 +104,7 @@ class NmeaNavSource:
         self.transport = transport if transport is not None else open_transport(cfg.url, nmea, clock)
         self._restarts = self.transport.restarts
         self._lines = LineAssembler(max(1024, 4 * nmea.max_line_chars))
+        self._extra: list[tuple[Transport, LineAssembler]] = []
         self._frame = cfg.origin_frame()
         self._gate = NavGate(cfg)
         self._pos: PositionFix | None = None
@@ -124,6 +129,12 @@ class NmeaNavSource:
         self.heading_source = ""                # sentence of the heading in use, e.g. "HEHDT"
         self.last_fix: tuple[float, float] | None = None    # lat_deg, lon_deg of the newest fix
         self.stats = NmeaStats()
+        try:
+            for url in nmea.extra_urls:
+                self._extra.append((open_transport(url, nmea, clock), LineAssembler(self._lines.max_line_bytes)))
+        except Exception:
+            self.close()
+            raise
 
     @property
     def frame(self) -> LocalFrame | None:
@@ -155,16 +166,31 @@ class NmeaNavSource:
             now = self._clock.now()
             for chunk in chunks:
                 self.feed(chunk, now)
+        for transport, lines in self._extra:
+            try:
+                extra = transport.read()
+            except Exception as err:   # noqa: BLE001  (counted like the main input's)
+                self._read_errors += 1
+                log.debug("nmea read: %s", err)
+                continue
+            if extra:
+                now = self._clock.now()
+                for chunk in extra:
+                    self.feed(chunk, now, lines)
+        self.stats.bad_data = self._read_errors + self.transport.failures + sum(
+            t.failures for t, _l in self._extra)
 
-    def feed(self, data: bytes, stamp_s: float | None = None) -> None:
-        """Process received bytes (any chunking) stamped at stamp_s (default: clock now)."""
+    def feed(self, data: bytes, stamp_s: float | None = None, assembler: LineAssembler | None = None) -> None:
+        """Process received bytes (any chunking) stamped at stamp_s (default: clock now);
+        assembler: the line assembler of the input they came on (default: the main one)."""
         stamp = self._clock.now() if stamp_s is None else stamp_s
-        overflows = self._lines.overflows
-        lines = self._lines.feed(data)
-        for _ in range(self._lines.overflows - overflows):
+        asm = assembler or self._lines
+        overflows = asm.overflows
+        lines = asm.feed(data)
+        for _ in range(asm.overflows - overflows):
             self._count(Outcome("rejected", "too long"))
         for raw in lines:
-            if len(raw) > self._lines.max_line_bytes:
+            if len(raw) > asm.max_line_bytes:
                 self._count(Outcome("rejected", "too long"))
                 continue
             for piece in split_sentences(raw.decode("latin-1")):
@@ -261,30 +287,34 @@ class NmeaNavSource:
         return None
 
     def latest(self, now_s: float) -> NavState | None:
-        """The NavState from fresh position and heading, or None (then `status`/`why` say why)."""
+        """The NavState from a fresh position (module doc for its heading), or None without
+        one; `status` / `why` say what is missing, stale or invalid."""
         cfg = self.nmea
         hdg = self.best_heading(now_s)
         newest_hdg = max(self._headings.values(), key=lambda h: h.stamp_s, default=None)
         judged = {"position": self._judge("position", self._pos, cfg.position_max_age_s, now_s),
                   "heading": self._judge("heading", hdg or newest_hdg, cfg.heading_max_age_s, now_s)}
         self._track_states(judged, now_s)
-        valid = all(j.state == "ok" for j in judged.values())
-        if self._edge.update(valid):
+        pos_ok = judged["position"].state == "ok"
+        if self._edge.update(pos_ok):
             self.stats.stale_events += 1
-        if not valid:
-            bad = [j for j in judged.values() if j.state != "ok"]
+        bad = [j for j in judged.values() if j.state != "ok"]
+        if bad:
             order = ("invalid", "stale", "missing")
             self.status = min((j.state for j in bad), key=order.index)
             self.why = "; ".join(j.why for j in bad)
+        else:
+            self.status, self.why = "ok", ""
+        if not pos_ok:
             return None
-        assert self._pos is not None and hdg is not None
-        self.status, self.why = "ok", ""
-        if hdg.sentence != self._last_heading_source:
-            if self._last_heading_source:
-                self.stats.heading_source_changes += 1
-                log.info("nmea heading source: %s -> %s", self._last_heading_source, hdg.sentence)
-            self._last_heading_source = hdg.sentence
-        self.heading_source = hdg.sentence
+        assert self._pos is not None
+        if hdg is not None:
+            if hdg.sentence != self._last_heading_source:
+                if self._last_heading_source:
+                    self.stats.heading_source_changes += 1
+                    log.info("nmea heading source: %s -> %s", self._last_heading_source, hdg.sentence)
+                self._last_heading_source = hdg.sentence
+            self.heading_source = hdg.sentence
         vel, rate = self._vel, self._rate
         if vel is not None and not is_fresh(vel.stamp_s, now_s, cfg.velocity_max_age_s):
             vel = None
@@ -297,16 +327,28 @@ class NmeaNavSource:
         self._cache_key, self._cache = key, self._combine(self._pos, hdg, vel, rate)
         return self._cache
 
-    def _combine(self, pos: PositionFix, hdg: HeadingFix, vel: GroundVelocity | None,
+    def _combine(self, pos: PositionFix, hdg: HeadingFix | None, vel: GroundVelocity | None,
                  rate: TurnRate | None) -> NavState:
-        """One NavState; stamped with the older of its two essential parts (conservative age)."""
+        """One NavState; with a heading stamped with the older of position and heading
+        (conservative age); without one, COG above the configured speed, else "none"."""
         assert self._frame is not None             # set at the first valid position
         north, east = self._frame.to_local(pos.lat_deg, pos.lon_deg)
         sog = vel.sog_mps if vel is not None else 0.0
-        cog = vel.cog_rad if vel is not None and vel.cog_rad is not None else hdg.heading_rad
-        return NavState(stamp_s=min(pos.stamp_s, hdg.stamp_s), north_m=north, east_m=east,
-                        heading_rad=hdg.heading_rad, sog_mps=sog, cog_rad=cog,
-                        yaw_rate_rad_s=rate.yaw_rate_rad_s if rate is not None else None)
+        course = vel.cog_rad if vel is not None else None
+        min_sog = self.nmea.heading_from_cog_min_sog_mps
+        if hdg is not None:
+            heading, kind, stamp = hdg.heading_rad, "true", min(pos.stamp_s, hdg.stamp_s)
+        elif course is not None and min_sog is not None and sog >= min_sog:
+            assert vel is not None
+            heading, kind, stamp = course, "cog", min(pos.stamp_s, vel.stamp_s)
+            self.heading_source = f"COG ({vel.sentence})"
+        else:
+            heading, kind, stamp = course if course is not None else 0.0, "none", pos.stamp_s
+            self.heading_source = ""
+        cog = course if course is not None else heading
+        return NavState(stamp_s=stamp, north_m=north, east_m=east, heading_rad=heading, sog_mps=sog,
+                        cog_rad=cog, yaw_rate_rad_s=rate.yaw_rate_rad_s if rate is not None else None,
+                        heading_kind=kind)
 
     def _track_states(self, judged: dict[str, _Judgement], now_s: float) -> None:
         """Count transitions into stale/invalid and log them (a flapping input: one line per second)."""
@@ -331,12 +373,14 @@ class NmeaNavSource:
         return dataclasses.asdict(self.stats)
 
     def close(self) -> None:
-        """Close the transport (idempotent) and log the counters."""
+        """Close the transports (idempotent) and log the counters."""
         if self.transport is None:
             return
-        try:
-            self.transport.close()
-        except OSError as err:
-            log.warning("nmea close: %s", err)
+        for transport in [self.transport] + [t for t, _l in self._extra]:
+            try:
+                transport.close()
+            except OSError as err:
+                log.warning("nmea close: %s", err)
+        self._extra = []
         self.transport = None   # type: ignore[assignment]
         log.info("nmea nav stats: %s", json.dumps(self.stats_dict(), sort_keys=True))

@@ -153,14 +153,18 @@ def test_rtk_log_keeps_eight_decimals_of_minutes(data_dir):
     src.feed(body, 0.0)
     assert src.last_fix == pytest.approx((deg_min(41, 34.50180366), -deg_min(93, 45.03586734)), abs=1e-12)
     assert src.variation_deg == pytest.approx(11.5982)
-    assert src.latest(0.0) is None and src.status == "missing" and "no valid heading" in src.why
+    nav = src.latest(0.0)                           # position flows without a heading
+    assert nav is not None and nav.heading_kind == "none" and not nav.has_heading
+    assert src.status == "missing" and "no valid heading" in src.why
 
 
 def test_humminbird_has_position_but_no_heading(data_dir):
     body, _ = log_body(data_dir / "humminbird-M37.log")
     src = make()
     src.feed(body, 0.0)
-    assert src.latest(0.0) is None and src.why == "no valid heading yet"
+    # issue 9, defect 6: a GPS without heading gave no position at all (3 of 5 receiver logs)
+    nav = src.latest(0.0)
+    assert nav is not None and nav.heading_kind == "none" and src.why == "no valid heading yet"
     assert src.last_fix == pytest.approx((deg_min(44, 26.1219), -deg_min(71, 40.4965)))
     assert src.variation_deg == pytest.approx(-15.8)           # 15.8 W from RMC
 
@@ -183,7 +187,8 @@ def test_coldboot_gives_no_position_after_the_reboot(data_dir):
     src.feed(body, 0.0)
     # the last valid fix was before the reboot; everything since says "no fix"
     assert src.last_fix == pytest.approx((deg_min(48, 8.9993), deg_min(11, 35.0798)))
-    assert src.latest(0.0) is None           # no heading in this file
+    assert not src.latest(0.0).has_heading   # no heading in this file; the fix is 0 s old here
+    assert src.latest(3.1) is None           # and stale after position_max_age_s
     assert src._invalid["position"][1] in ("GGA quality 0", "RMC status V", "GLL status V")
 
 
@@ -194,7 +199,7 @@ def test_navstate_needs_fresh_position_and_heading_with_receipt_stamps():
                origin_lon_deg=-8.0)
     assert src.latest(10.0) is None and src.status == "missing"
     src.feed(lines(RMC))                                   # stamped with clock.now() = 10.0
-    assert src.latest(10.0) is None and src.why == "no valid heading yet"
+    assert src.latest(10.0).heading_kind == "none" and src.why == "no valid heading yet"
     clock.advance(0.2)
     src.feed(lines(HDT))
     nav = src.latest(clock.now())
@@ -205,11 +210,11 @@ def test_navstate_needs_fresh_position_and_heading_with_receipt_stamps():
     assert nav.sog_mps == pytest.approx(10.0 * KNOT_MPS) and math.degrees(nav.cog_rad) == pytest.approx(45.0)
     assert nav.yaw_rate_rad_s is None
     assert src.latest(clock.now()) is nav                  # nothing new: same object
-    # heading goes stale after 0.5 s: no NavState, the reason names it, counted once
-    assert src.latest(10.71) is None and src.status == "stale"
+    # heading goes stale after 0.5 s: position only, the reason names it, counted once
+    assert src.latest(10.71).heading_kind == "none" and src.status == "stale"
     assert src.why.startswith("heading stale (0.5 s old")
-    assert src.latest(10.8) is None
-    assert (src.stats.heading_stale, src.stats.stale_events) == (1, 1)
+    assert not src.latest(10.8).has_heading
+    assert (src.stats.heading_stale, src.stats.stale_events) == (1, 0)
     # heading back, then position stale after 3 s
     clock.advance(1.0)
     src.feed(lines(HDT))
@@ -217,7 +222,7 @@ def test_navstate_needs_fresh_position_and_heading_with_receipt_stamps():
     clock.advance(2.0)
     src.feed(lines(HDT))
     assert src.latest(13.2) is None and src.why.startswith("position stale (3.2 s old")
-    assert (src.stats.position_stale, src.stats.stale_events) == (1, 2)
+    assert (src.stats.position_stale, src.stats.stale_events) == (1, 1)
 
 
 def test_invalid_sentences_update_nothing_but_say_why():
@@ -413,3 +418,35 @@ def test_missing_checksum_accepted_only_when_configured():
     src = make(require_checksum=False)
     src.feed(b"$GPHDT,274.07,T\r\n", 0.0)
     assert src.stats.accepted == 1 and src.stats.missing_checksum_accepted == 1
+
+
+def test_course_over_ground_stands_in_for_heading_when_configured():
+    src = make(heading_from_cog_min_sog_mps=2.0)
+    slow = nmea("GPRMC,120000,A,5000.0000,N,00800.0000,W,2.0,45.0,010125,,,A")      # 1.03 m/s
+    src.feed(lines(slow), 0.0)
+    assert src.latest(0.0).heading_kind == "none"          # too slow: COG is noise
+    src.feed(lines(RMC), 0.1)                                # 10 kn, COG 45
+    nav = src.latest(0.1)
+    assert nav.heading_kind == "cog" and math.degrees(nav.heading_rad) == pytest.approx(45.0)
+    assert src.heading_source == "COG (GPRMC)"
+    src.feed(lines(HDT), 0.2)                                # a heading sensor wins
+    nav = src.latest(0.2)
+    assert nav.heading_kind == "true" and math.degrees(nav.heading_rad) == pytest.approx(90.0)
+
+
+def test_heading_from_a_second_input(tmp_path):
+    import socket
+    from nmea_helpers import opened, poll
+    src = opened(url="udpin:127.0.0.1:0", extra_urls=("udpin:127.0.0.1:0",))
+    try:
+        gps_port = src.transport.address[1]
+        compass_port = src._extra[0][0].address[1]
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(lines(GGA), ("127.0.0.1", gps_port))
+        tx.sendto(lines(HDT), ("127.0.0.1", compass_port))
+        tx.close()
+        assert poll(src, lambda: src.stats.accepted == 2)
+        nav = src.latest(0.0)
+        assert nav.heading_kind == "true" and math.degrees(nav.heading_rad) == pytest.approx(90.0)
+    finally:
+        src.close()
