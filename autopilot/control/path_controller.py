@@ -45,7 +45,7 @@ def controller_config(data: dict[str, Any] | None = None, where: str = "controll
     """
     data = dict(data or {})
     preset = data.get("preset", "default")
-    if preset != "none" and preset not in PRESETS:
+    if not isinstance(preset, str) or (preset != "none" and preset not in PRESETS):
         raise ConfigError(f"{where}.preset: {preset!r} is not one of {sorted(PRESETS) + ['none']}")
     merged = deep_merge(PRESETS.get(preset, {}), data)
     merged["preset"] = preset
