@@ -3,6 +3,7 @@
     hil run SCENARIO.yaml --out DIR [--speed X] [--set dotted.key=value ...]   (SITL: two processes)
     hil run SCENARIO.yaml --lockstep --out DIR [--set dotted.key=value ...]    (one process)
     hil compare SCENARIO.yaml --variant NAME:key=value[,key=value] ... [--out DIR]
+    hil campaign CAMPAIGN.yaml --out DIR [--scheduler tcp://HOST:8786] [--workers N]   (docs/campaigns.md)
 """
 from __future__ import annotations
 
@@ -97,6 +98,35 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from hil.campaign import plan_campaign, resolve_scenario
+    from hil.campaign_runner import run_campaign
+
+    plan = plan_campaign(args.campaign, args.set, args.out)
+    if args.dry_run:
+        from hil.scenario import load_scenario
+
+        bad = 0
+        for run in plan.runs:
+            try:
+                load_scenario(resolve_scenario(run.task.scenario), parse_sets(list(run.task.sets)))
+            except ConfigError as err:
+                bad += 1
+                print(f"{run.key} {run.variant}: {err}", file=sys.stderr)
+            print(f"{run.key} sample {run.sample} {run.variant}: {run.command}")
+        print(f"{len(plan.runs)} runs ({len(plan.variants)} variants), {bad} with a scenario error")
+        return 1 if bad else 0
+    outcome = run_campaign(plan, args.out, scheduler=args.scheduler, workers=args.workers,
+                           progress=not args.no_progress, retry_failed=not args.no_retry_failed)
+    out = Path(args.out)
+    print((out / "summary.md").read_text(), end="")
+    print(f"{outcome.executed} runs now, {outcome.skipped} already done, {outcome.failed} failed; "
+          f"{outcome.wall_time_s:.1f} s wall ({outcome.summary['engine']})")
+    print(f"wrote {out / 'runs.csv'}, {out / 'summary.json'}, {out / 'summary.md'}, "
+          f"{out / 'summary.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -118,6 +148,23 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     c.add_argument("--out")
     c.set_defaults(func=cmd_compare)
+    k = sub.add_parser("campaign", help="many lockstep runs in parallel: axes x variants "
+                                        "(docs/campaigns.md)")
+    k.add_argument("campaign", help="campaign YAML (configs/campaigns/)")
+    k.add_argument("--out", required=True, help="campaign folder; rerunning into it resumes")
+    k.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address (tcp://HOST:8786), or 'inline' (this process, "
+                        "one run after another); default: an embedded LocalCluster")
+    k.add_argument("--workers", type=int, default=None,
+                   help="embedded cluster: worker processes (default: one per core)")
+    k.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override for every run (after mission overrides, before axes and variants)")
+    k.add_argument("--dry-run", action="store_true",
+                   help="list the runs and their rerun commands, check each scenario loads")
+    k.add_argument("--no-progress", action="store_true", help="no progress bar")
+    k.add_argument("--no-retry-failed", action="store_true",
+                   help="on resume, keep failed runs as they are instead of running them again")
+    k.set_defaults(func=cmd_campaign)
     return ap
 
 

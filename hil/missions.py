@@ -182,9 +182,21 @@ def generate_missions(params: MissionSetParams) -> list[GeneratedMission]:
     return [generate_mission(params, k) for k in range(params.count)]
 
 
-def _num(x: float) -> str:
-    """Shortest exact text of a float for a --set value (YAML reads it back to the same float)."""
-    return repr(float(x))
+def float_text(x: float) -> str:
+    """Shortest exact text of a float that YAML (1.1, PyYAML) reads back as the same float.
+
+    PyYAML takes `1e-07` for a string: its float pattern wants a dot, so `1.0e-07`.
+    """
+    x = float(x)
+    if math.isnan(x):
+        return ".nan"
+    if math.isinf(x):
+        return ".inf" if x > 0 else "-.inf"
+    text = repr(x)
+    if "e" in text and "." not in text:
+        mant, exp = text.split("e")
+        text = f"{mant}.0e{exp}"
+    return text
 
 
 def mission_overrides(m: GeneratedMission, with_duration: bool = True) -> list[str]:
@@ -197,12 +209,12 @@ def mission_overrides(m: GeneratedMission, with_duration: bool = True) -> list[s
         m: the mission. with_duration: also set `duration_s` to m.duration_s (a scenario
             made for a shorter mission would otherwise end the run before the last waypoint).
     """
-    wps = ",".join(f"[{_num(n)},{_num(e)}]" for n, e in m.waypoints)
-    duration = [f"duration_s={_num(m.duration_s)}"] if with_duration else []
+    wps = ",".join(f"[{float_text(n)},{float_text(e)}]" for n, e in m.waypoints)
+    duration = [f"duration_s={float_text(m.duration_s)}"] if with_duration else []
     return [f"waypoints=[{wps}]",
-            f"initial.north_m={_num(m.initial.north_m)}",
-            f"initial.east_m={_num(m.initial.east_m)}",
-            f"initial.heading_deg={_num(m.initial.heading_deg)}",
+            f"initial.north_m={float_text(m.initial.north_m)}",
+            f"initial.east_m={float_text(m.initial.east_m)}",
+            f"initial.heading_deg={float_text(m.initial.heading_deg)}",
             "initial.v_mps=0.0",
             "initial.r_deg_s=0.0",
             "initial.rudder_deg=0.0"] + duration
