@@ -32,3 +32,63 @@ def controller_step_us(repeats: int = 3000) -> dict[str, float]:
         times.append(time.perf_counter() - t0)
     return {"controller_step_us": statistics.median(times) * 1e6,
             "controller_step_p99_us": sorted(times)[int(0.99 * len(times))] * 1e6}
+
+
+PAPER_SCENARIO = "configs/scenarios/paper_prediction.yaml"
+
+
+def _warm_worker() -> None:
+    """Import the lockstep stack on a worker, so that no timed run pays for it."""
+    import hil.lockstep  # noqa: F401
+    import hil.metrics  # noqa: F401
+    import hil.scenario  # noqa: F401
+
+
+def campaign_throughput(runs: int = 8, workers: tuple[int, ...] = (1, 2)) -> dict[str, object]:
+    """Simulated hours per wall minute of a campaign of the paper's mission, per cluster size.
+
+    Each size gets a fresh embedded LocalCluster (processes, one thread each, as
+    `hil campaign` uses), warmed up, then `runs` lockstep runs of paper_prediction.yaml
+    (seeds 1..runs, the default preset) through the campaign's own `execute_run`; timed from
+    the first submission to the last result (cluster start-up reported apart).
+    """
+    import os
+
+    from hil.campaign import RunTask
+    from hil.campaign_runner import dask_client, execute_run, iter_dask
+
+    load_before = os.getloadavg()[0]
+    out: dict[str, object] = {"campaign_runs": runs, "campaign_scenario": PAPER_SCENARIO}
+    # reference: one run in this process, no Dask (what one core gives)
+    ref = execute_run(RunTask("bench-inline", PAPER_SCENARIO, ("seed=1",)))
+    out["campaign_inline_run_wall_s"] = round(ref["run_wall_s"], 2)
+    out["campaign_inline_sim_hours_per_wall_minute"] = round(
+        ref["sim_time_s"] / 3600.0 / (ref["run_wall_s"] / 60.0), 1)
+    rate: dict[int, float] = {}
+    for n in workers:
+        tasks = [RunTask(f"bench-{n}-{s}", PAPER_SCENARIO, (f"seed={s}",)) for s in range(1, runs + 1)]
+        t0 = time.perf_counter()
+        with dask_client(None, n) as client:
+            client.run(_warm_worker)
+            t1 = time.perf_counter()
+            rows = [row for _, row in iter_dask(client, tasks)]
+            wall = time.perf_counter() - t1
+        failed = [r["error"] for r in rows if r["status"] != "ok"]
+        if failed:
+            raise RuntimeError(f"campaign benchmark: {len(failed)} runs failed: {failed[0]}")
+        sim_h = sum(r["sim_time_s"] for r in rows) / 3600.0
+        rate[n] = sim_h / (wall / 60.0)
+        out[f"campaign_sim_hours_per_wall_minute_{n}w"] = round(rate[n], 1)
+        out[f"campaign_wall_s_{n}w"] = round(wall, 2)
+        out[f"campaign_cluster_start_s_{n}w"] = round(t1 - t0, 2)
+        out[f"campaign_run_wall_s_median_{n}w"] = round(statistics.median(r["run_wall_s"] for r in rows), 2)
+        # CPU time of a run well below its wall time: the cores were shared (other processes)
+        out[f"campaign_run_cpu_s_median_{n}w"] = round(statistics.median(r["run_cpu_s"] for r in rows), 2)
+    best = max(workers)
+    out["campaign_sim_hours_per_wall_minute"] = round(rate[best], 1)
+    out["campaign_workers"] = best
+    if 1 in rate and best > 1:
+        out[f"campaign_scaling_1_to_{best}_workers"] = round(rate[best] / rate[1], 2)
+    out["load_avg_1min_before"] = round(load_before, 2)
+    out["load_avg_1min_after"] = round(os.getloadavg()[0], 2)
+    return out

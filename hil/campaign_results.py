@@ -5,7 +5,7 @@ Files in the campaign folder (docs/campaigns.md):
   run comes back; resuming reads it (the last line of a key wins), so a campaign stopped at
   any moment loses at most the runs in flight.
 - `runs.csv`: one row per planned run that has finished (ok or failed), in plan order: the
-  run's key, sample, variant, status, error, wall time, worker, axis values (`axis:KEY`),
+  run's key, sample, variant, status, error, wall and CPU time, worker, axis values (`axis:KEY`),
   every metric of metrics.json flattened (`overshoot_per_turn.0.overshoot_m`), then the
   overrides (a JSON list) and the rerun command.
 - `summary.json`: runs_total, runs_done, runs_failed, by_variant: {variant: {metric:
@@ -29,7 +29,8 @@ log = logging.getLogger(__name__)
 
 JOURNAL = "runs.jsonl"
 TABLE = "runs.csv"
-LEAD_COLUMNS = ("run_key", "sample", "variant", "status", "error", "run_wall_s", "worker")
+LEAD_COLUMNS = ("run_key", "sample", "variant", "status", "error", "run_wall_s", "run_cpu_s",
+                "worker")
 TAIL_COLUMNS = ("overrides", "command")
 RESERVED = frozenset(LEAD_COLUMNS + TAIL_COLUMNS)
 NOT_SUMMARISED = ("seed",)            # identifiers, not outcomes

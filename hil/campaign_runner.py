@@ -49,13 +49,14 @@ def execute_run(task: RunTask) -> dict[str, Any]:
     """Load, run in lockstep and score one run; a failure becomes an error row, never raises.
 
     Returns:
-        {run_key, status: "ok" | "error", error, run_wall_s, worker, **flattened metrics}.
+        {run_key, status: "ok" | "error", error, run_wall_s, run_cpu_s (this process's CPU
+        time), worker, **flattened metrics}.
     """
     from hil.lockstep import run_lockstep
     from hil.metrics import score
     from hil.scenario import load_scenario
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row: dict[str, Any] = {"run_key": task.key, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         scenario = load_scenario(resolve_scenario(task.scenario), parse_sets(list(task.sets)))
@@ -65,6 +66,7 @@ def execute_run(task: RunTask) -> dict[str, Any]:
     except Exception as err:        # a failing run is a row, the campaign goes on
         row.update(status="error", error=describe_error(err))
     row["run_wall_s"] = time.perf_counter() - t0
+    row["run_cpu_s"] = time.process_time() - c0     # well below run_wall_s: cores oversubscribed
     return row
 
 
@@ -119,7 +121,7 @@ def iter_dask(client: Any, tasks: list[RunTask]) -> Iterator[tuple[RunTask, dict
                 row = fut.result()
             except Exception as err:        # the worker died or could not unpickle the task
                 row = {"run_key": task.key, "status": "error", "run_wall_s": None,
-                       "worker": None, "error": "worker: " + describe_error(err)}
+                       "run_cpu_s": None, "worker": None, "error": "worker: " + describe_error(err)}
             fut.release()
             yield task, row
     finally:

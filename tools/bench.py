@@ -61,10 +61,18 @@ def bench_can() -> dict[str, object]:
     return bench_can_latency()
 
 
+def bench_campaign() -> dict[str, object]:
+    """Campaign throughput on the paper's mission, 1 and 2 workers (hil/bench.py)."""
+    from hil.bench import campaign_throughput
+
+    return campaign_throughput()
+
+
 BENCHMARKS: list[tuple[str, Callable[[], dict[str, object]]]] = [
     ("sim_real_time_factor", bench_sim_real_time_factor),
     ("controller_step_us", bench_controller_step),
     ("can_latency_p50_ms", bench_can),
+    ("campaign_sim_hours_per_wall_minute", bench_campaign),
 ]
 
 

@@ -19,7 +19,7 @@ SMOKE = ROOT / "configs/campaigns/smoke.yaml"
 MONTECARLO = ROOT / "configs/campaigns/montecarlo_paper.yaml"
 PRED = ROOT / "configs/scenarios/paper_prediction.yaml"
 SHORT = ["duration_s=300"]          # keeps every run of the tests under half a second
-TIMING = ("run_wall_s", "worker", "wall_time_s", "real_time_factor")
+TIMING = ("run_wall_s", "run_cpu_s", "worker", "wall_time_s", "real_time_factor")
 
 
 def write_campaign(tmp_path: Path, text: str) -> Path:
@@ -259,3 +259,55 @@ def test_campaign_command_line(tmp_path, capsys):
     assert "0 runs now, 12 already done" in capsys.readouterr().out
     assert hil_main(["campaign", str(SMOKE), "--out", str(out), "--dry-run"]) == 0
     assert "12 runs (2 variants), 0 with a scenario error" in capsys.readouterr().out
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_campaign_runs_on_a_dask_cluster_started_as_docs_campaigns_md_shows(tmp_path):
+    """`dask scheduler` + `dask worker` processes on loopback, then `--scheduler tcp://...`."""
+    import subprocess
+    import sys
+    import time
+
+    dask_cli = Path(sys.executable).parent / "dask"
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    logs = (tmp_path / "scheduler.log").open("w"), (tmp_path / "worker.log").open("w")
+    procs = [subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], stdout=logs[0], stderr=subprocess.STDOUT)]
+    try:
+        procs.append(subprocess.Popen([str(dask_cli), "worker", address, "--nworkers", "2",
+                                       "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1",
+                                       "--local-directory", str(tmp_path / "dw")],
+                                      stdout=logs[1], stderr=subprocess.STDOUT,
+                                      cwd=tmp_path))      # not the checkout: paths must not depend on it
+        from dask.distributed import Client
+
+        deadline = time.monotonic() + 60.0
+        with Client(address, timeout="30s") as client:
+            while len(client.scheduler_info()["workers"]) < 2:
+                assert time.monotonic() < deadline, "dask workers did not start"
+                time.sleep(0.2)
+        plan = plan_campaign(SMOKE, SHORT, out_dir="out/x")
+        remote = run_campaign(plan, tmp_path / "remote", scheduler=address, progress=False)
+        inline = run_campaign(plan, tmp_path / "inline", scheduler="inline", progress=False)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for f in logs:
+            f.close()
+    assert remote.executed == inline.executed == 12 and remote.failed == 0
+    rows = read_rows(tmp_path / "remote")
+    assert _comparable(rows) == _comparable(read_rows(tmp_path / "inline"))
+    assert len({r["worker"] for r in rows}) == 2          # both worker processes took runs
