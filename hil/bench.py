@@ -66,7 +66,8 @@ def campaign_throughput(runs: int = 8, workers: tuple[int, ...] = (1, 2)) -> dic
         ref["sim_time_s"] / 3600.0 / (ref["run_wall_s"] / 60.0), 1)
     rate: dict[int, float] = {}
     for n in workers:
-        tasks = [RunTask(f"bench-{n}-{s}", PAPER_SCENARIO, (f"seed={s}",)) for s in range(1, runs + 1)]
+        tasks = [RunTask(f"bench-{n}-{s}", PAPER_SCENARIO, (f"seed={s}",))
+                 for s in range(1, runs + 1)]
         t0 = time.perf_counter()
         with dask_client(None, n) as client:
             client.run(_warm_worker)
@@ -81,9 +82,11 @@ def campaign_throughput(runs: int = 8, workers: tuple[int, ...] = (1, 2)) -> dic
         out[f"campaign_sim_hours_per_wall_minute_{n}w"] = round(rate[n], 1)
         out[f"campaign_wall_s_{n}w"] = round(wall, 2)
         out[f"campaign_cluster_start_s_{n}w"] = round(t1 - t0, 2)
-        out[f"campaign_run_wall_s_median_{n}w"] = round(statistics.median(r["run_wall_s"] for r in rows), 2)
+        out[f"campaign_run_wall_s_median_{n}w"] = round(
+            statistics.median(r["run_wall_s"] for r in rows), 2)
         # CPU time of a run well below its wall time: the cores were shared (other processes)
-        out[f"campaign_run_cpu_s_median_{n}w"] = round(statistics.median(r["run_cpu_s"] for r in rows), 2)
+        out[f"campaign_run_cpu_s_median_{n}w"] = round(
+            statistics.median(r["run_cpu_s"] for r in rows), 2)
     best = max(workers)
     out["campaign_sim_hours_per_wall_minute"] = round(rate[best], 1)
     out["campaign_workers"] = best

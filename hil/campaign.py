@@ -148,6 +148,13 @@ def _override_list(spec: Any, where: str) -> list[str]:
     return [s.strip() for s in spec]
 
 
+def _ordered_pair(arg: Any, types: tuple[type, ...]) -> bool:
+    """True for [low, high] with both of `types` (bools excluded) and low <= high."""
+    return (isinstance(arg, list) and len(arg) == 2
+            and all(isinstance(a, types) and not isinstance(a, bool) for a in arg)
+            and arg[0] <= arg[1])
+
+
 def _axis(key: str, spec: Any, where: str) -> Axis:
     if isinstance(spec, list):
         if not spec:
@@ -155,12 +162,9 @@ def _axis(key: str, spec: Any, where: str) -> Axis:
         return Axis(key, "list", tuple(spec))
     if isinstance(spec, dict) and len(spec) == 1:
         (kind, arg), = spec.items()
-        ok_pair = isinstance(arg, list) and len(arg) == 2
-        if kind == "range" and ok_pair and all(isinstance(a, int) and not isinstance(a, bool)
-                                               for a in arg) and arg[0] <= arg[1]:
+        if kind == "range" and _ordered_pair(arg, (int,)):
             return Axis(key, "range", tuple(range(arg[0], arg[1] + 1)))
-        if kind == "uniform" and ok_pair and all(isinstance(a, (int, float)) and not isinstance(a, bool)
-                                                 for a in arg) and arg[0] <= arg[1]:
+        if kind == "uniform" and _ordered_pair(arg, (int, float)):
             return Axis(key, "uniform", (float(arg[0]), float(arg[1])))
     raise ConfigError(f"{where}: expected a list of values, {{range: [first, last]}} (integers, "
                       f"first <= last) or {{uniform: [low, high]}}, got {spec!r}")

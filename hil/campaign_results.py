@@ -118,7 +118,7 @@ def _metric_columns(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def table_rows(plan: CampaignPlan, rows_by_key: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """The finished rows of this plan, in plan order (rows of other plans in the journal left out)."""
+    """The finished rows of this plan in plan order (other plans' rows in the journal left out)."""
     return [rows_by_key[r.key] for r in plan.runs if r.key in rows_by_key]
 
 
@@ -206,7 +206,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         cells = []
         for m in metrics:
             s = stats.get(m)
-            cells.append("-" if s is None else f"{_fmt(s['p50'])} / {_fmt(s['p95'])} / {_fmt(s['max'])}")
+            cells.append("-" if s is None
+                         else f"{_fmt(s['p50'])} / {_fmt(s['p95'])} / {_fmt(s['max'])}")
         lines.append(f"| {variant} | {summary['runs_ok_by_variant'][variant]} | "
                      f"{summary['runs_failed_by_variant'][variant]} | "
                      + " | ".join(cells) + " |")
@@ -237,7 +238,8 @@ def plot_summary(plan: CampaignPlan, rows: list[dict[str, Any]], path: Path) -> 
         ax.grid(axis="y", alpha=0.3)
     for ax in list(axes.flat)[len(metrics):]:
         ax.set_visible(False)
-    fig.suptitle(f"{plan.name}: distributions per variant (whiskers p5-p95, dots beyond)", fontsize=11)
+    fig.suptitle(f"{plan.name}: distributions per variant (whiskers p5-p95, dots beyond)",
+                 fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -158,7 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--workers", type=int, default=None,
                    help="embedded cluster: worker processes (default: one per core)")
     k.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override for every run (after mission overrides, before axes and variants)")
+                   help="override for every run (after mission overrides, before axes and "
+                        "variants)")
     k.add_argument("--dry-run", action="store_true",
                    help="list the runs and their rerun commands, check each scenario loads")
     k.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -107,6 +107,8 @@ sampling: {mode: random, count: COUNT, seed: 11}
 
 @pytest.mark.parametrize("text, match", [
     ("axes: {seed: {range: [3, 1]}}\n", "range"),
+    ("axes: {seed: {range: 5}}\n", "range"),
+    ("axes: {seed: {uniform: [1, true]}}\n", "uniform"),
     ("axes: {seed: {normal: [0, 1]}}\n", "uniform"),
     ("axes: {seed: []}\n", "empty"),
     ("axes: {mission: [1]}\n", "reserved"),
