@@ -99,7 +99,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
                 yield client
         else:
             with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                              processes=True, dashboard_address=None,
+                              processes=True, dashboard_address=":0",   # any free port
                               silence_logs=logging.WARNING) as cluster, Client(cluster) as client:
                 yield client
     finally:

@@ -166,7 +166,7 @@ def test_embedded_default_and_an_inprocess_cluster_give_the_same_rows(tmp_path):
     plan = plan_campaign(SMOKE, SHORT, out_dir="out/x")
     a = run_campaign(plan, tmp_path / "a", workers=2, progress=False)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      dashboard_address=":0") as cluster, Client(cluster) as client:
         b = run_campaign(plan, tmp_path / "b", client=client, progress=False)
     assert a.executed == b.executed == 12 and a.failed == b.failed == 0
     rows_a, rows_b = read_rows(tmp_path / "a"), read_rows(tmp_path / "b")
