@@ -121,9 +121,15 @@ class CampaignPlan:
     report_metrics: tuple[str, ...]
 
 
-def format_value(value: Any) -> str:
-    """A value as `--set` text that parse_sets reads back to the same value (YAML/JSON)."""
+def format_value(value: Any, nested: bool = False) -> str:
+    """A value as `--set` text that parse_sets reads back to the same value (YAML flow style).
+
+    Top-level strings stay plain where YAML reads them back unchanged (`ilos`), others and
+    strings inside lists and mappings are quoted; floats keep a dot (float_text).
+    """
     if isinstance(value, str):
+        if nested:
+            return json.dumps(value)
         try:
             plain = yaml.safe_load(value) == value
         except yaml.YAMLError:
@@ -131,7 +137,12 @@ def format_value(value: Any) -> str:
         return value if plain and value.strip() == value and "," not in value else json.dumps(value)
     if isinstance(value, float):
         return float_text(value)
-    return json.dumps(value, separators=(",", ":"))
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(format_value(v, True) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))}: {format_value(v, True)}"
+                               for k, v in value.items()) + "}"
+    return json.dumps(value)            # int, bool, None
 
 
 def _override_list(spec: Any, where: str) -> list[str]:

@@ -125,7 +125,8 @@ def test_bad_campaign_files_are_config_errors(tmp_path, text, match):
 
 
 @pytest.mark.parametrize("value", [1, 2.5, 1e-7, -3e22, 1.5e300, float("inf"), True, "ilos", "a b", "1.5", "x,y", None,
-                                   [[0.0, 1.5], [2.0, -3.0]], {"enabled": False}])
+                                   [[0.0, 1.5], [2.0, -3.0]], [1e-7, "a]", "x,y"],
+                                   {"enabled": False, "gain": 2e-5, "name": "b c"}])
 def test_values_survive_the_set_text(value):
     assert parse_sets([f"k={format_value(value)}"]) == [("k", value)]
 
