@@ -79,6 +79,9 @@ def campaign_throughput(runs: int = 8, workers: tuple[int, ...] = (1, 2)) -> dic
             raise RuntimeError(f"campaign benchmark: {len(failed)} runs failed: {failed[0]}")
         sim_h = sum(r["sim_time_s"] for r in rows) / 3600.0
         rate[n] = sim_h / (wall / 60.0)
+        # what the runs would give with n cores to themselves: sim hours per CPU minute x n
+        cpu_min = sum(r["run_cpu_s"] for r in rows) / 60.0
+        out[f"campaign_cpu_bound_sim_hours_per_wall_minute_{n}w"] = round(n * sim_h / cpu_min, 1)
         out[f"campaign_sim_hours_per_wall_minute_{n}w"] = round(rate[n], 1)
         out[f"campaign_wall_s_{n}w"] = round(wall, 2)
         out[f"campaign_cluster_start_s_{n}w"] = round(t1 - t0, 2)

@@ -86,6 +86,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
         scheduler: None for the embedded cluster, else a scheduler address (tcp://HOST:8786).
         workers: embedded cluster size (default: one per core); ignored with a scheduler.
     """
+    import dask
     from dask.distributed import Client, LocalCluster
 
     # Dask logs every start, connection and shutdown at INFO (and a harmless CommClosedError
@@ -98,9 +99,14 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             with Client(scheduler, timeout="30s") as client:
                 yield client
         else:
-            with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                              processes=True, dashboard_address=":0",   # any free port
-                              silence_logs=logging.WARNING) as cluster, Client(cluster) as client:
+            # No statistical profiler on the workers: it samples the running task's stack
+            # every 10 ms, taking the interpreter lock from the run, for a dashboard we do not
+            # use (docs/campaigns.md). The nannies pass this config to the worker processes.
+            with dask.config.set({"distributed.worker.profile.enabled": False}), \
+                    LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                                 processes=True, dashboard_address=":0",   # any free port
+                                 silence_logs=logging.WARNING) as cluster, \
+                    Client(cluster) as client:
                 yield client
     finally:
         dlog.setLevel(level)
