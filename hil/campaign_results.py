@@ -118,8 +118,17 @@ def _metric_columns(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def table_rows(plan: CampaignPlan, rows_by_key: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """The finished rows of this plan in plan order (other plans' rows in the journal left out)."""
-    return [rows_by_key[r.key] for r in plan.runs if r.key in rows_by_key]
+    """The finished rows of this plan in plan order (other plans' rows in the journal left out).
+
+    A row found by its key takes sample, variant, axes and command from this plan: a resumed
+    campaign may have renamed a variant or reordered an axis (same overrides, same key).
+    """
+    out = []
+    for r in plan.runs:
+        row = rows_by_key.get(r.key)
+        if row is not None:
+            out.append(full_row(r, {k: v for k, v in row.items() if not k.startswith("axis:")}))
+    return out
 
 
 def write_table(plan: CampaignPlan, rows: list[dict[str, Any]], path: Path) -> list[str]:

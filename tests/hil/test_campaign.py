@@ -240,6 +240,16 @@ variants: {default: [], broken: [controller.heading.law=nonsense]}
                          retry_failed=False)
     assert (grown.executed, grown.skipped) == (2, 4)
     assert len(read_rows(out)) == 6
+    # reordered seeds and a renamed variant: the same runs (same keys), rows follow the new plan
+    p = write_campaign(tmp_path, text.replace("SEEDS", "[3, 2, 1]").replace("broken:", "bad:"))
+    moved = run_campaign(plan_campaign(p), out, scheduler="inline", progress=False,
+                         retry_failed=False)
+    assert (moved.executed, moved.skipped) == (0, 6)
+    rows = read_rows(out)
+    assert [(r["sample"], r["variant"], r["axis:seed"]) for r in rows] == [
+        ("0", "default", "3"), ("0", "bad", "3"), ("1", "default", "2"), ("1", "bad", "2"),
+        ("2", "default", "1"), ("2", "bad", "1")]
+    assert all(f"seed={r['axis:seed']}" in r["command"] for r in rows)
     # a line cut off by a crash is skipped, and its run runs again
     lines = journal.read_text().splitlines()
     keep = [ln for ln in lines if json.loads(ln)["status"] == "ok"]
