@@ -8,7 +8,10 @@ import pytest
 from hil.sitl.errors import SitlError
 from hil.sitl.processes import ManagedProcess
 
-SLEEPER = "import sys, time; print('up', flush=True); time.sleep(30)"
+# The child installs its SIGINT handler itself, as the autopilot and the simulator do: a child of
+# a background job (nohup, CI runners) starts with SIGINT ignored and would never see it.
+SLEEPER = ("import signal, time; signal.signal(signal.SIGINT, signal.default_int_handler); "
+           "print('up', flush=True); time.sleep(30)")
 
 
 def wait_dead(p: ManagedProcess, timeout_s: float = 10.0) -> None:
