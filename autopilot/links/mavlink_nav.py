@@ -262,3 +262,56 @@ class MavlinkNavSource:
             self._conn.close()
         except OSError:
             pass
+
+
+class AttitudeHeading:
+    """ATTITUDE.yaw from one MAVLink connection as the heading input of another source
+    (`nav.nmea.heading_mavlink_url`: an NMEA GPS without heading plus a flight controller's
+    or compass's attitude; docs/nmea.md). Non-blocking; bad input counted, never raised.
+
+    Args:
+        url: pymavlink connection string (udpin:HOST:PORT, DEVICE,BAUD).
+        own_sysid: our system id (its messages are ignored). conn: an open connection (tests).
+    Raises:
+        ConfigError: the connection cannot be opened.
+    """
+
+    def __init__(self, url: str, own_sysid: int = 1, conn: Any = None) -> None:
+        if conn is None:
+            try:
+                conn = per_datagram(mavutil.mavlink_connection(url, source_system=own_sysid,
+                                                               source_component=220,
+                                                               dialect="ardupilotmega"))
+            except (OSError, ValueError) as err:
+                raise ConfigError(f"nav.nmea.heading_mavlink_url {url!r}: {err}") from err
+        self._conn = conn
+        self._own = own_sysid
+        self.received = self.rejected = self.bad_data = 0
+
+    def read(self, max_messages: int = 200) -> list[float]:
+        """The headings [rad, 0..2 pi) of the valid ATTITUDEs that arrived since the last call."""
+        out: list[float] = []
+        for _ in range(max_messages):
+            try:
+                msg = self._conn.recv_msg()
+            except Exception:   # noqa: BLE001  (parser/socket trouble is counted)
+                self.bad_data += 1
+                break
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA":
+                self.bad_data += 1
+            elif msg.get_type() == "ATTITUDE" and msg.get_srcSystem() != self._own:
+                self.received += 1
+                att = parse_attitude(msg)
+                if att is None:
+                    self.rejected += 1
+                else:
+                    out.append(att.yaw_rad % (2.0 * math.pi))
+        return out
+
+    def close(self) -> None:
+        try:
+            self._conn.close()
+        except OSError:
+            pass

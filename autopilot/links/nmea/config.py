@@ -29,6 +29,8 @@ class NmeaConfig:
     reconnect_s: float = 2.0                # TCP / serial: wait this long before reopening
     # more NMEA inputs read into the same source (e.g. a separate compass on its own port); same URL forms
     extra_urls: tuple[str, ...] = ()
+    # ATTITUDE.yaw from this MAVLink connection is a true heading (rank 0), e.g. a flight controller's AHRS
+    heading_mavlink_url: str | None = None
     # without a heading sensor, course over ground stands in for the heading above this SOG [m/s]
     # (degraded: heading_kind "cog"); None: never (position flows without a heading)
     heading_from_cog_min_sog_mps: float | None = None

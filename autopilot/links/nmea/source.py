@@ -29,6 +29,7 @@ from typing import Any, Literal
 
 from autopilot.clock import Clock
 from autopilot.geo import LocalFrame
+from autopilot.links.mavlink_nav import AttitudeHeading
 from autopilot.links.nav import Implausible, NavConfig, NavGate, NavStats, ValidityEdge, is_fresh
 from autopilot.links.nmea.config import NmeaConfig
 from autopilot.links.nmea.parse import (
@@ -129,9 +130,12 @@ class NmeaNavSource:
         self.heading_source = ""                # sentence of the heading in use, e.g. "HEHDT"
         self.last_fix: tuple[float, float] | None = None    # lat_deg, lon_deg of the newest fix
         self.stats = NmeaStats()
+        self.attitude: AttitudeHeading | None = None      # nav.nmea.heading_mavlink_url
         try:
             for url in nmea.extra_urls:
                 self._extra.append((open_transport(url, nmea, clock), LineAssembler(self._lines.max_line_bytes)))
+            if nmea.heading_mavlink_url is not None:
+                self.attitude = AttitudeHeading(nmea.heading_mavlink_url)
         except Exception:
             self.close()
             raise
@@ -177,8 +181,21 @@ class NmeaNavSource:
                 now = self._clock.now()
                 for chunk in extra:
                     self.feed(chunk, now, lines)
+        if self.attitude is not None:
+            self._read_attitude(self.attitude)
         self.stats.bad_data = self._read_errors + self.transport.failures + sum(
-            t.failures for t, _l in self._extra)
+            t.failures for t, _l in self._extra) + (self.attitude.bad_data if self.attitude else 0)
+
+    def _read_attitude(self, attitude: AttitudeHeading) -> None:
+        """ATTITUDEs as true headings (rank 0), counted like sentences ("ATTITUDE")."""
+        rejected = attitude.rejected
+        headings = attitude.read()
+        now = self._clock.now()
+        for _ in range(attitude.rejected - rejected):
+            self._count(Outcome("rejected", "ATTITUDE invalid", "ATTITUDE"))
+        for heading in headings:
+            self._count(Outcome("accepted", sentence="ATTITUDE"))
+            self._headings[0] = HeadingFix(now, heading, 0, "ATTITUDE")
 
     def feed(self, data: bytes, stamp_s: float | None = None, assembler: LineAssembler | None = None) -> None:
         """Process received bytes (any chunking) stamped at stamp_s (default: clock now);
@@ -247,7 +264,7 @@ class NmeaNavSource:
         st.received += 1
         if out.kind == "accepted":
             st.accepted += 1
-            _bump(st.accepted_by, out.sentence[2:] or out.sentence)
+            _bump(st.accepted_by, out.sentence[2:] if len(out.sentence) == 5 else out.sentence)
         elif out.kind == "invalid":
             st.invalid += 1
             _bump(st.invalid_by, out.reason)
@@ -376,6 +393,9 @@ class NmeaNavSource:
         """Close the transports (idempotent) and log the counters."""
         if self.transport is None:
             return
+        if self.attitude is not None:
+            self.attitude.close()
+            self.attitude = None
         for transport in [self.transport] + [t for t, _l in self._extra]:
             try:
                 transport.close()

@@ -450,3 +450,27 @@ def test_heading_from_a_second_input(tmp_path):
         assert nav.heading_kind == "true" and math.degrees(nav.heading_rad) == pytest.approx(90.0)
     finally:
         src.close()
+
+
+def test_heading_from_mavlink_attitude():
+    import socket
+    from nmea_helpers import opened, poll
+
+    from autopilot.mavlink_wire import dialect as M
+    src = opened(url="udpin:127.0.0.1:0", heading_mavlink_url="udpin:127.0.0.1:0")
+    try:
+        att_port = src.attitude._conn.port.getsockname()[1]
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mav = M.MAVLink(None, srcSystem=250, srcComponent=1)
+        tx.sendto(lines(GGA), ("127.0.0.1", src.transport.address[1]))
+        tx.sendto(M.MAVLink_attitude_message(0, 0.0, 0.0, math.radians(-30.0), 0.0, 0.0, 0.0).pack(mav),
+                  ("127.0.0.1", att_port))
+        tx.sendto(M.MAVLink_attitude_message(0, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0).pack(mav), ("127.0.0.1", att_port))
+        tx.close()
+        assert poll(src, lambda: src.stats.received == 3)
+        nav = src.latest(0.0)
+        assert nav.heading_kind == "true" and math.degrees(nav.heading_rad) == pytest.approx(330.0)
+        assert src.heading_source == "ATTITUDE"
+        assert src.stats.accepted_by == {"GGA": 1, "ATTITUDE": 1} and src.stats.rejected_by == {"ATTITUDE invalid": 1}
+    finally:
+        src.close()
