@@ -148,7 +148,9 @@ class Autopilot:
         self._observer_resets = 0
         self.observer_resets_total = 0          # heading observer re-seeds (envelope), all time
         self.bus = open_bus(cfg.can)
-        self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
+        # the servo's feedback is judged in the time its motion is physical in (SITL: simulator time)
+        self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall,
+                                     servo_clock=self.control_clock)
         part = build_control(cfg, self.mission, self.nav, self.servo, self.control_clock)
         self.controller, self.ctx, self.manager = part.controller, part.ctx, part.manager
         self.rudder, self.control_task = part.rudder, part.task

@@ -162,14 +162,19 @@ class CanServoAdapter:
         cfg: link parameters. limits: the rudder limits the command is clamped to (and
             the servo model the tracking check uses). clock: time source for `start()`
             and `command()` bookkeeping; `service(now_s)` takes time as an argument.
+        servo_clock: the clock the servo's motion is physical in, for the rate plausibility
+            of its feedback (None: the wall time given to service(); in SITL the simulated
+            servo turns at its rate in simulator time, so app.py passes the control clock).
     """
 
     def __init__(self, bus: WireBus, cfg: CanServoConfig, limits: ServoLimits,
-                 clock: Clock) -> None:
+                 clock: Clock, servo_clock: Clock | None = None) -> None:
         self._bus = bus
         self.cfg = cfg
         self.limits = limits
         self._clock = clock
+        self._servo_clock = servo_clock
+        self._last_plausible_servo_s: float | None = None   # servo_clock time of the last plausible Status
         self._lock = threading.RLock()
         self._stats = CanServoStats()
         self._rx = wire.Receiver(cfg.node_id, self._accept, self._stats.rx)
@@ -427,12 +432,14 @@ class CanServoAdapter:
         if abs(angle_rad) > lim.angle_max_rad + math.radians(cfg.feedback_angle_margin_deg):
             return f"beyond the {lim.angle_max_deg:g} deg limit"
         fb = self._feedback
-        if fb is not None:
-            allowed = (cfg.feedback_rate_factor * lim.rate_max_rad_s * max(now_s - fb.stamp_s, 0.0)
-                       + math.radians(cfg.feedback_jump_margin_deg))
+        t = self._servo_clock.now() if self._servo_clock is not None else now_s
+        if fb is not None and self._last_plausible_servo_s is not None:
+            dt = max(t - self._last_plausible_servo_s, 0.0)
+            allowed = cfg.feedback_rate_factor * lim.rate_max_rad_s * dt + math.radians(cfg.feedback_jump_margin_deg)
             if abs(angle_rad - fb.angle_rad) > allowed:
-                return (f"moved {math.degrees(angle_rad - fb.angle_rad):.1f} deg in "
-                        f"{now_s - fb.stamp_s:.3f} s, faster than the {lim.rate_max_deg_s:g} deg/s servo")
+                return (f"moved {math.degrees(angle_rad - fb.angle_rad):.1f} deg in {dt:.3f} s, "
+                        f"faster than the {lim.rate_max_deg_s:g} deg/s servo")
+        self._last_plausible_servo_s = t
         return ""
 
     def _answer_node_info(self, cid: CanId, transfer_id: int, now_s: float) -> None:

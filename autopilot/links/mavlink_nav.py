@@ -25,6 +25,8 @@ service/latest/frame/stats/close), so NMEA can replace it by configuration.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import math
 from dataclasses import dataclass
@@ -35,7 +37,7 @@ from autopilot.mavlink_wire import mavutil
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
 from autopilot.geo import LocalFrame, valid_lat_lon
-from autopilot.links.mavlink.datagram import per_datagram
+from autopilot.links.mavlink.datagram import bind_exclusively, per_datagram
 from autopilot.links.nav import (Implausible, NavConfig, NavGate, NavStats, ValidityEdge, count_rejected,
                                  is_fresh)
 from autopilot.types import NavState
@@ -115,7 +117,17 @@ def check_pair(pos: _Pos, att: _Att, gate: NavGate) -> None:
     gate.yaw_rate(att.yaw_rate_rad_s)
 
 
-def combine(pos: _Pos, att: _Att, north: float, east: float, stamp_s: float) -> NavState:
+def combine(pos: _Pos, att: _Att, frame: LocalFrame, stamp_s: float) -> NavState:
+    """One NavState from the two halves of one instant.
+
+    Raises:
+        geo.OutOfRange: the position is beyond the frame's range (the source gates it first).
+    """
+    north, east = frame.to_local(pos.lat_deg, pos.lon_deg)
+    return nav_state(pos, att, north, east, stamp_s)
+
+
+def nav_state(pos: _Pos, att: _Att, north: float, east: float, stamp_s: float) -> NavState:
     """One NavState from the two halves of one instant, the position already local [m]."""
     sog = math.hypot(pos.vn_mps, pos.ve_mps)
     cog = math.atan2(pos.ve_mps, pos.vn_mps) if sog > 1e-3 else att.yaw_rad
@@ -152,11 +164,11 @@ class MavlinkNavSource:
                 url, baud = url.split(",", 1)
                 kw["baud"] = int(baud)
             try:
-                conn = per_datagram(mavutil.mavlink_connection(url, source_system=own_sysid,
-                                                               source_component=220,
-                                                               dialect="ardupilotmega", **kw))
+                conn = mavutil.mavlink_connection(url, source_system=own_sysid, source_component=220,
+                                                  dialect="ardupilotmega", **kw)
             except (OSError, ValueError) as err:
                 raise ConfigError(f"nav.url {cfg.url!r}: {err}") from err
+            conn = per_datagram(bind_exclusively(conn, f"nav.url {cfg.url}"))
         self._conn = conn
         self._frame = cfg.origin_frame()
         self._pos: _Pos | None = None
@@ -241,7 +253,7 @@ class MavlinkNavSource:
         if self._observe is not None:
             self._observe(t)
         self._frame = frame
-        self._last = combine(pos, att, north, east, self._clock.now())
+        self._last = nav_state(pos, att, north, east, self._clock.now())
         self._last_t_s = t
         self._last_wall_s = self._wall.now()
         self.last_fix = (pos.lat_deg, pos.lon_deg)
@@ -258,10 +270,12 @@ class MavlinkNavSource:
         return nav if valid else None
 
     def close(self) -> None:
+        """Close the connection and log the counters (one JSON line)."""
         try:
             self._conn.close()
         except OSError:
             pass
+        log.info("mavlink nav stats: %s", json.dumps(dataclasses.asdict(self.stats), sort_keys=True))
 
 
 class AttitudeHeading:
@@ -279,11 +293,11 @@ class AttitudeHeading:
     def __init__(self, url: str, own_sysid: int = 1, conn: Any = None) -> None:
         if conn is None:
             try:
-                conn = per_datagram(mavutil.mavlink_connection(url, source_system=own_sysid,
-                                                               source_component=220,
-                                                               dialect="ardupilotmega"))
+                conn = mavutil.mavlink_connection(url, source_system=own_sysid, source_component=220,
+                                                  dialect="ardupilotmega")
             except (OSError, ValueError) as err:
                 raise ConfigError(f"nav.nmea.heading_mavlink_url {url!r}: {err}") from err
+            conn = per_datagram(bind_exclusively(conn, f"nav.nmea.heading_mavlink_url {url}"))
         self._conn = conn
         self._own = own_sysid
         self.received = self.rejected = self.bad_data = 0

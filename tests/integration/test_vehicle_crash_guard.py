@@ -109,7 +109,8 @@ def test_crash_puts_the_rudder_amidships_confirmed_then_exits_70(tmp_path):
     crash = tmp_path / "crash-now"
     v = CrashingVehicle(tmp_path, crash)
     group = f"ff01::6472:6f6e:{v.can_port:x}"
-    v.extra = {"nav": {"clock": "monotonic"}, "can": {"channel": group, "port": v.can_port, "hop_limit": 0}}
+    v.extra = {"nav": {"clock": "monotonic"}, "can": {"channel": group, "port": v.can_port, "hop_limit": 0},
+               "controller": {"rudder": {"rate_max_deg_s": 10.0}}}       # the servo's own rate
     vessel = tmp_path / "vessel.yaml"
     vessel.write_text("servo:\n  angle_max_deg: 35.0\n  rate_max_deg_s: 10.0\n")
     watch = BusWatch(group, v.can_port)

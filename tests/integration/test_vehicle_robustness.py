@@ -154,7 +154,9 @@ def test_restart_mid_mission_resumes_same_item(tmp_path):
         mc = client.recv("MISSION_CURRENT", 5.0)
         assert mc is not None and mc.seq == 3 and mc.total == 6
         _items_equal(client.download_mission(), items)
-        assert client.command(176, 1, 10).result == 0
+        assert feeder.is_alive()
+        ack = client.command(176, 1, 10)
+        assert ack is not None and ack.result == 0, list(client.texts)
         assert client.command(400, 1).result == 0
         end = time.monotonic() + 30
         while time.monotonic() < end and feeder.reached[-1:] != [6]:

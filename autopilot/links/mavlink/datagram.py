@@ -11,11 +11,21 @@ an unfinished tail into one BAD_DATA message (the link counts it in `bad_data`).
 `per_datagram(conn)` installs the reader on a pymavlink UDP connection (`mavudp`: udpin,
 udpout, udpbcast) and leaves streams (serial, TCP) as they are. The connection's parser
 object is kept, so its dialect, MAVLink version and signing state stay what they were.
+
+`bind_exclusively(conn)` re-binds a listening (udpin) connection's port without
+SO_REUSEADDR, which pymavlink sets: as for the NMEA port (issue 9, defect 8), a second
+process could otherwise bind the same port and take the datagrams meant for us (seen
+between concurrent test runs that drew the same free port); a port already taken is
+refused with a clear error.
 """
 from __future__ import annotations
 
+import errno
+import socket
 from collections import deque
 from typing import Any
+
+from autopilot.configio import ConfigError
 
 from autopilot.mavlink_wire import dialect as M
 from autopilot.mavlink_wire import mavutil
@@ -85,4 +95,32 @@ def per_datagram(conn: Any) -> Any:
     """
     if isinstance(conn, mavutil.mavudp):
         conn.recv_msg = DatagramReader(conn).recv_msg
+    return conn
+
+
+def bind_exclusively(conn: Any, url: str) -> Any:
+    """Give a pymavlink udpin connection a socket of its own on the same address (module doc).
+
+    Returns:
+        The same connection (its `port` and `fd` replaced); other kinds unchanged.
+    Raises:
+        ConfigError: the address is in use by another socket.
+    """
+    if not (isinstance(conn, mavutil.mavudp) and conn.udp_server):
+        return conn
+    addr = conn.port.getsockname()
+    conn.port.close()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(addr)
+    except OSError as err:
+        sock.close()
+        if err.errno == errno.EADDRINUSE:
+            raise ConfigError(f"{url!r}: {addr[0]}:{addr[1]} is already in use by another socket "
+                              "(a second autopilot?); the port is bound exclusively") from err
+        raise ConfigError(f"{url!r}: {err}") from err
+    sock.setblocking(False)
+    sock.set_inheritable(False)
+    conn.port = sock
+    conn.fd = sock.fileno()
     return conn

@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterator, Mapping
 
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
-from autopilot.links.mavlink.datagram import per_datagram
+from autopilot.links.mavlink.datagram import bind_exclusively, per_datagram
 from autopilot.links.mavlink.tlog import TlogWriter
 from autopilot.mavlink_wire import DIALECT_NAME, mavutil
 from autopilot.mavlink_wire import dialect as M
@@ -85,7 +85,7 @@ Dispatch = Mapping[int, Handler]               # message id -> handler
 
 def connect(url: str, sysid: int) -> Any:
     """Open one pymavlink connection as our system/component (MAVLink 2, our dialect);
-    UDP ones parse each datagram on its own (datagram.py).
+    UDP ones parse each datagram on its own and listen on a port of their own (datagram.py).
 
     Raises:
         ConfigError: the connection string cannot be opened.
@@ -95,8 +95,9 @@ def connect(url: str, sysid: int) -> Any:
         if "," in url and not url.startswith(("udp", "tcp")):     # /dev/ttyX,57600
             url, baud = url.split(",", 1)
             kw["baud"] = int(baud)
-        return per_datagram(mavutil.mavlink_connection(url, source_system=sysid, source_component=COMPONENT_ID,
-                                                       dialect=DIALECT_NAME, autoreconnect=True, **kw))
+        conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=COMPONENT_ID,
+                                          dialect=DIALECT_NAME, autoreconnect=True, **kw)
+        return per_datagram(bind_exclusively(conn, url))
     except (OSError, ValueError) as err:
         raise ConfigError(f"mavlink link {url!r}: {err}") from err
 

@@ -86,3 +86,18 @@ def test_streams_are_left_alone(tmp_path):
 
     s = Stream()
     assert per_datagram(s) is s and s.recv_msg() == "untouched"
+
+
+def test_a_listening_port_is_bound_exclusively():
+    from autopilot.configio import ConfigError
+    port = free_port()
+    conn = connect(f"udpin:127.0.0.1:{port}", 1)
+    try:
+        with pytest.raises(ConfigError, match="already in use"):
+            connect(f"udpin:127.0.0.1:{port}", 1)           # pymavlink alone would share it
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(command(7), ("127.0.0.1", port))
+        tx.close()
+        assert read_commands(conn, 1) == [7]                 # still ours, and still read
+    finally:
+        conn.close()
