@@ -13,7 +13,7 @@ from typing import Any, Callable
 from autopilot.clock import Clock
 from autopilot.links.mavlink.link import Handler, Link, LinkSet, MavlinkConfig
 from autopilot.links.mavlink.mode_control import ModeControl
-from autopilot.links.mavlink.telemetry import VehicleView, mission_current
+from autopilot.links.mavlink.telemetry import INT32, VehicleView, mission_current, sat_int
 from autopilot.mavlink_wire import dialect as M
 from autopilot.mission import (GLOBAL_FRAMES, MISSION_ACCEPTED, MISSION_DENIED, MISSION_ERROR,
                                MISSION_INVALID_SEQUENCE, MISSION_NO_SPACE, MISSION_UNSUPPORTED,
@@ -46,9 +46,9 @@ def mission_state(total: int, complete: bool, mode: int, armed: bool, current_se
 def item_from(msg: Any) -> MissionItem:
     """A MISSION_ITEM_INT (or legacy float MISSION_ITEM) as our MissionItem, fields as sent."""
     if msg.get_type() == "MISSION_ITEM":             # legacy float lat/lon
-        scale = msg.frame in GLOBAL_FRAMES
-        x = int(round(msg.x * 1e7)) if scale else int(msg.x)
-        y = int(round(msg.y * 1e7)) if scale else int(msg.y)
+        scale = 1e7 if msg.frame in GLOBAL_FRAMES else 1.0
+        # saturated into int32: a non-finite or huge value becomes one validation refuses (not a raise)
+        x, y = sat_int(msg.x * scale, INT32, nan=INT32[0]), sat_int(msg.y * scale, INT32, nan=INT32[0])
     else:
         x, y = int(msg.x), int(msg.y)
     return MissionItem(int(msg.command), int(msg.frame), float(msg.param1), float(msg.param2),

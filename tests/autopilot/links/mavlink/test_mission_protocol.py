@@ -175,3 +175,17 @@ def test_set_current_message_and_a_missing_item(bench):
 ])
 def test_mission_state(total, complete, mode, armed, seq, state):
     assert mission_state(total, complete, mode, armed, seq) == state
+
+
+@pytest.mark.parametrize("x", [math.inf, -math.inf, math.nan, 1e30])
+def test_a_legacy_item_with_a_non_finite_position_is_refused_not_raised(bench, x):
+    # found by the fuzz suite (docs/reliability.md): int(round(inf * 1e7)) raised in the handler
+    bench.service()
+    bench.gcs.mission_count_send(1, 1, 2, 0)
+    bench.service()
+    bench.gcs.mission_item_send(1, 1, 0, 0, 16, 0, 1, 0, 0, 0, 0, 59.9, 10.7, 0)
+    bench.service()
+    bench.gcs.mission_item_send(1, 1, 1, 3, 16, 0, 1, 0, 0, 0, 0, x, 10.7, 0)
+    acks = of_type(bench.service(), "MISSION_ACK")
+    assert bench.vehicle.links[0].stats.handler_errors == 0
+    assert acks and acks[-1].type == M.MAV_MISSION_INVALID_PARAM5_X
