@@ -44,12 +44,19 @@ class _RudderShaper:
 
     def shape(self, demand_rad: float, dt: float) -> tuple[float, bool]:
         lim = self.limits
-        demand = clamp(demand_rad, -4.0 * lim.angle_max_rad, 4.0 * lim.angle_max_rad)
         if self.filter_s > 0.0:
+            # anti-windup: the filter state never leaves the angle limits, so coming out
+            # of saturation does not first have to unwind a demand beyond the stop
+            demand = clamp(demand_rad, -lim.angle_max_rad, lim.angle_max_rad)
             self.filtered_rad += min(dt / self.filter_s, 1.0) * (demand - self.filtered_rad)
             demand = self.filtered_rad
+            saturated_by_angle = abs(demand_rad) > lim.angle_max_rad
+        else:
+            demand = clamp(demand_rad, -4.0 * lim.angle_max_rad, 4.0 * lim.angle_max_rad)
+            saturated_by_angle = False
         cmd = rate_limited_step(self.last_cmd_rad, demand, lim.angle_max_rad, lim.rate_max_rad_s, dt)
-        saturated = abs(cmd - demand) > 1e-9
+        at_stop = saturated_by_angle and abs(cmd) >= lim.angle_max_rad - 1e-9
+        saturated = abs(cmd - demand) > 1e-9 or at_stop
         self.last_cmd_rad = cmd
         return cmd, saturated
 
@@ -85,7 +92,8 @@ class AdrcHeadingController:
         self._psi_d_prev = None
 
     def update(self, psi_d_rad: float, heading_meas_rad: float, rudder_applied_rad: float,
-               dt: float, yaw_rate_meas_rad_s: float | None = None) -> HeadingOutput:
+               dt: float, yaw_rate_meas_rad_s: float | None = None, rate_ff_rad_s: float = 0.0,
+               accel_ff_rad_s2: float = 0.0) -> HeadingOutput:
         """One control step (Eq. 13/14, 23, 24).
 
         Args:
@@ -93,16 +101,24 @@ class AdrcHeadingController:
             rudder_applied_rad: the servo's actual angle (feedback). dt: sample time [s].
             yaw_rate_meas_rad_s: unused: the observer estimates the yaw rate from the
                 heading (same signature as the PID law, which uses a measured rate).
+            rate_ff_rad_s, accel_ff_rad_s2: the planned turn's yaw rate U kappa and its
+                rate U^2 kappa' (0 on a polyline). With turn_feedforward they are the known
+                part of psi_d' (only the rest is differentiated and filtered) and add the
+                design model's u1 for them, r_d' + r_d / T.
         """
         p = self.params
         est = self.observer.update(heading_meas_rad, rudder_applied_rad, dt)
+        if not p.turn_feedforward:
+            rate_ff_rad_s = accel_ff_rad_s2 = 0.0
         if p.use_psi_d_rate and self._psi_d_prev is not None and dt > 0.0:
-            raw = wrap_pi(psi_d_rad - self._psi_d_prev) / dt
+            raw = wrap_pi(psi_d_rad - self._psi_d_prev) / dt - rate_ff_rad_s
             a = 1.0 if p.psi_d_rate_filter_s <= 0.0 else min(dt / p.psi_d_rate_filter_s, 1.0)
             self._psi_d_rate += a * (raw - self._psi_d_rate)
         self._psi_d_prev = psi_d_rad
         e = wrap_pi(est.heading_rad - psi_d_rad)
-        u1 = -p.kp_per_s2 * e - p.kd_per_s * (est.yaw_rate_rad_s - self._psi_d_rate)
+        psi_d_rate = self._psi_d_rate + rate_ff_rad_s
+        u1 = (-p.kp_per_s2 * e - p.kd_per_s * (est.yaw_rate_rad_s - psi_d_rate)
+              + accel_ff_rad_s2 + rate_ff_rad_s / p.nomoto_time_constant_s)
         if p.disturbance_compensation:
             u1 -= est.disturbance_rad_s2
         demand = u1 / p.b0_per_s2          # Eq. 24: delta = (T/K)(u1 - f_hat)
@@ -135,8 +151,13 @@ class PidHeadingController:
         """No derivative of the setpoint in this law: nothing to do."""
 
     def update(self, psi_d_rad: float, heading_meas_rad: float, rudder_applied_rad: float,
-               dt: float, yaw_rate_meas_rad_s: float | None = None) -> HeadingOutput:
+               dt: float, yaw_rate_meas_rad_s: float | None = None, rate_ff_rad_s: float = 0.0,
+               accel_ff_rad_s2: float = 0.0) -> HeadingOutput:
+        """One step; the feed-forward (see AdrcHeadingController.update) adds the design
+        model's rudder (T r_d' + r_d) / K and damps the rate error r - r_d instead of r."""
         p = self.params
+        if not p.turn_feedforward:
+            rate_ff_rad_s = accel_ff_rad_s2 = 0.0
         if yaw_rate_meas_rad_s is not None and math.isfinite(yaw_rate_meas_rad_s):
             self._r_f = yaw_rate_meas_rad_s
         elif self._psi_prev is not None and dt > 0.0:
@@ -144,7 +165,8 @@ class PidHeadingController:
             self._r_f += min(dt / 5.0, 1.0) * (raw - self._r_f)
         self._psi_prev = heading_meas_rad
         e = wrap_pi(heading_meas_rad - psi_d_rad)
-        demand = -(p.pid_kp * e + p.pid_ki_per_s * self._integral + p.pid_kd_s * self._r_f)
+        demand = (-(p.pid_kp * e + p.pid_ki_per_s * self._integral + p.pid_kd_s * (self._r_f - rate_ff_rad_s))
+                  + (p.nomoto_time_constant_s * accel_ff_rad_s2 + rate_ff_rad_s) / p.nomoto_gain_per_s)
         cmd, sat = self._shaper.shape(demand, dt)
         # integrate only while unsaturated or when integrating unwinds the saturation
         if not sat or (e * cmd > 0.0):

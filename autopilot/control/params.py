@@ -33,6 +33,10 @@ class HeadingParams:
     psi_d_rate_filter_s: float = 10.0         # low-pass of the psi_d derivative
     disturbance_compensation: bool = True     # subtract f_hat (Eq. 24)
     command_filter_s: float = 0.0             # low-pass of the rudder demand (0 = off)
+    # Feed the planned track's turn forward: desired yaw rate r_d = U kappa and its rate
+    # r_d' = U^2 kappa' into Eq. 23 (psi_d' terms) plus the design model's rudder for
+    # them, (T r_d' + r_d) / K (ADRC: u1 += r_d' + r_d/T). No effect on a polyline.
+    turn_feedforward: bool = True
     # PID baseline: delta = -(kp e + ki int e + kd r) [rad of rudder per rad, rad s, rad/s]
     pid_kp: float = 2.0
     pid_ki_per_s: float = 0.01

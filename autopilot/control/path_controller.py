@@ -17,7 +17,11 @@ from autopilot.guidance.backstepping import BacksteppingGuidance, GuidanceOutput
 from autopilot.guidance.ilos import IlosGuidance
 from autopilot.guidance.params import GuidanceParams
 from autopilot.guidance.path import Path, passed_waypoint
+from autopilot.guidance.planner import plan_track
 from autopilot.guidance.prediction import PredictionInput
+from autopilot.guidance.track import PlannedTrack, TrackWarning
+from autopilot.guidance.track_guidance import make_track_guidance
+from autopilot.guidance.turns import TurnDesign
 from autopilot.types import NavState, ServoLimits, Waypoint
 from autopilot.units import wrap_pi
 
@@ -67,10 +71,29 @@ class ControlOutput:
     r_hat_rad_s: float
     f_hat_rad_s2: float
     saturated: bool
+    track_error_m: float = 0.0      # planned track: signed distance from it (polyline: y_e)
+    track_s_m: float = 0.0          # planned track: arc length of the nearest point
+    curvature_per_m: float = 0.0    # planned track: its curvature there
+
+
+def turn_design(cfg: ControllerConfig) -> TurnDesign:
+    """The planner's turn design from the configuration (heading.nomoto_*, guidance.turn_*)."""
+    g, h = cfg.guidance, cfg.heading
+    return TurnDesign.from_nomoto(h.nomoto_gain_per_s, h.nomoto_time_constant_s,
+                                  g.turn_design_speed_mps, math.radians(g.turn_arc_rudder_deg),
+                                  math.radians(g.turn_peak_rudder_deg),
+                                  math.radians(g.turn_least_arc_rudder_deg),
+                                  math.radians(g.turn_least_peak_rudder_deg),
+                                  g.wheel_over_turn_radius_m)
 
 
 class PathController:
     """Guidance (backstepping with Euler prediction, or ILOS) + heading control (ADRC or PID).
+
+    With `guidance.track: planned` the waypoints become a planned track (legs joined by
+    turns the ship can sail, autopilot.guidance.planner) and the guidance steers along it
+    with the turn fed forward; with `polyline` it steers to the legs and switches at each
+    waypoint (the paper's method).
 
     Args:
         cfg: controller configuration.
@@ -82,13 +105,24 @@ class PathController:
         self.cfg = cfg
         self._build(cfg)
         self.path: Path | None = None
+        self.track: PlannedTrack | None = None
         self.active_index = 1
         self.finished = False
+        self._s_m = 0.0
+        self._start_heading: float | None = None
         self._last_heading: HeadingOutput | None = None
+
+    @property
+    def planned(self) -> bool:
+        return self.cfg.guidance.track == "planned"
 
     def _build(self, cfg: ControllerConfig) -> None:
         g = cfg.guidance
-        self.guidance = BacksteppingGuidance(g) if g.law == "backstepping" else IlosGuidance(g)
+        if g.track == "planned":
+            self.guidance = make_track_guidance(g)
+        else:
+            self.guidance = BacksteppingGuidance(g) if g.law == "backstepping" else IlosGuidance(g)
+        turn_design(cfg)       # refuses a bad turn design before anything changes
         h = cfg.heading
         ctl = AdrcHeadingController if h.law == "adrc" else PidHeadingController
         self.heading = ctl(h, cfg.rudder, cfg.sample_s)
@@ -102,16 +136,49 @@ class PathController:
         """
         self._build(cfg)   # raises ConfigError before anything changes if refused
         self.cfg = cfg
-        if self.path is not None:       # circles of acceptance depend on the configuration
+        if self.path is not None:       # circles of acceptance and turns depend on it
             self.path = self._make_path(self.path.waypoints)
+            self._plan(self._start_heading)
+            if self.track is not None:  # the ship's place on the new track, near the old one
+                self._s_m = self.track.waypoint_s[self.active_index - 1]
+                if nav is not None:
+                    self._s_m = self.track.locate(nav.north_m, nav.east_m, self._s_m, 2000.0,
+                                                  4000.0).s_m
         if nav is not None:
             self.reset(nav, rudder_rad)
 
-    def set_path(self, waypoints: Sequence[Waypoint], active_index: int = 1) -> None:
-        """Follow the polyline `waypoints`, steering first to waypoint `active_index`."""
+    def set_path(self, waypoints: Sequence[Waypoint], active_index: int = 1,
+                 start_heading_rad: float | None = None) -> tuple[TrackWarning, ...]:
+        """Follow `waypoints`, steering first to waypoint `active_index`.
+
+        Args:
+            waypoints: the path; the first is where it starts (usually the ship's position).
+            active_index: the waypoint steered to first (>= 1).
+            start_heading_rad: planned track only: the ship's heading at the start; the
+                track then begins with a turn onto the line to the first waypoint.
+        Returns:
+            Planned track: the turns that do not fit their legs (say them to the operator).
+        Raises:
+            ValueError: fewer than two waypoints or a repeated waypoint.
+        """
         self.path = self._make_path(waypoints)
         self.active_index = max(1, min(active_index, self.path.last_index))
         self.finished = False
+        self._start_heading = start_heading_rad
+        self._plan(start_heading_rad)
+        self._s_m = self.track.waypoint_s[self.active_index - 1] if self.track is not None else 0.0
+        return self.track.warnings if self.track is not None else ()
+
+    def _plan(self, start_heading_rad: float | None) -> None:
+        assert self.path is not None
+        self.track = (plan_track(self.path.waypoints, turn_design(self.cfg), start_heading_rad)
+                      if self.planned else None)
+
+    def check_path(self, waypoints: Sequence[Waypoint]) -> tuple[TrackWarning, ...]:
+        """The warnings set_path would give, without changing anything (mission upload)."""
+        if not self.planned:
+            return ()
+        return plan_track(waypoints, turn_design(self.cfg)).warnings
 
     def reset(self, nav: NavState, rudder_rad: float) -> None:
         """Re-seed observers and filters from the present state (mode change, long gap)."""
@@ -128,8 +195,12 @@ class PathController:
         reached = []
         g = self.cfg.guidance
         while not self.finished:
-            leg = self.path.leg_to(self.active_index)
-            if not passed_waypoint(leg, nav.north_m, nav.east_m, g.switching, self.path.radius(self.active_index)):
+            if self.track is not None:
+                # planned track: passed where the track comes nearest to the waypoint
+                if self._s_m < self.track.waypoint_s[self.active_index]:
+                    break
+            elif not passed_waypoint(self.path.leg_to(self.active_index), nav.north_m, nav.east_m,
+                                     g.switching, self.path.radius(self.active_index)):
                 break
             reached.append(self.active_index)
             if self.active_index >= self.path.last_index:
@@ -139,8 +210,9 @@ class PathController:
         return tuple(reached)
 
     def _heading_step(self, psi_d: float, nav: NavState, rudder_applied_rad: float,
-                      dt: float) -> HeadingOutput:
-        out = self.heading.update(psi_d, nav.heading_rad, rudder_applied_rad, dt, nav.yaw_rate_rad_s)
+                      dt: float, rate_ff: float = 0.0, accel_ff: float = 0.0) -> HeadingOutput:
+        out = self.heading.update(psi_d, nav.heading_rad, rudder_applied_rad, dt, nav.yaw_rate_rad_s,
+                                  rate_ff, accel_ff)
         self._last_heading = out
         return out
 
@@ -167,6 +239,8 @@ class PathController:
         """
         if self.path is None:
             raise RuntimeError("PathController.update called before set_path")
+        if self.track is not None:
+            return self._update_track(nav, rudder_applied_rad, dt)
         reached = self._advance(nav)
         if reached:
             self.heading.setpoint_jump()
@@ -178,7 +252,31 @@ class PathController:
         return ControlOutput(hout.rudder_cmd_rad, gout.psi_d_rad, gout.cross_track_m,
                              gout.leg_angle_rad, gout.sideslip_rad, self.active_index, reached,
                              self.finished, math.hypot(dn, de), math.atan2(de, dn),
-                             hout.r_hat_rad_s, hout.f_hat_rad_s2, hout.saturated)
+                             hout.r_hat_rad_s, hout.f_hat_rad_s2, hout.saturated,
+                             gout.cross_track_m)
+
+    def _update_track(self, nav: NavState, rudder_applied_rad: float, dt: float) -> ControlOutput:
+        """One step along the planned track (psi_d is continuous: no setpoint jumps)."""
+        assert self.track is not None and self.path is not None
+        point = self.track.locate(nav.north_m, nav.east_m, self._s_m)
+        self._s_m = point.s_m
+        reached = self._advance(nav)
+        state = self._prediction_input(nav, rudder_applied_rad)
+        if self.cfg.guidance.law == "backstepping":
+            gout = self.guidance.update_track(self.track, point, state, dt)
+        else:
+            gout = self.guidance.update_track(self.track, point, state, dt, self.active_index)
+        hout = self._heading_step(gout.psi_d_rad, nav, rudder_applied_rad, dt, gout.rate_ff_rad_s,
+                                  gout.accel_ff_rad_s2)
+        wp = self.path.waypoints[self.active_index]
+        dn, de = wp.north_m - nav.north_m, wp.east_m - nav.east_m
+        leg = self.path.leg_to(self.active_index)
+        _, y_leg = leg.errors(nav.north_m, nav.east_m)   # ArduPilot's xtrack: to the leg
+        return ControlOutput(hout.rudder_cmd_rad, gout.psi_d_rad, y_leg, leg.theta_rad,
+                             gout.sideslip_rad, self.active_index, reached, self.finished,
+                             math.hypot(dn, de), math.atan2(de, dn), hout.r_hat_rad_s,
+                             hout.f_hat_rad_s2, hout.saturated, point.cross_m, point.s_m,
+                             point.kappa_per_m)
 
     def hold_course(self, psi_d_rad: float, nav: NavState, rudder_applied_rad: float,
                     dt: float) -> ControlOutput:

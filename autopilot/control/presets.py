@@ -12,6 +12,7 @@ from typing import Any
 PAPER: dict[str, Any] = {
     "guidance": {
         "law": "backstepping",
+        "track": "polyline",            # the paper steers to the legs of the polyline
         "amplitude_deg": 45.0,          # c1 = pi/4
         "gain_per_m": 0.003,            # c0 = 0.003
         "weight_present": 1.0,          # P
@@ -45,6 +46,9 @@ DEFAULT: dict[str, Any] = {
     # Tuned on the calibrated Yupeng model with the scan of docs/results.md ("Tuning").
     "guidance": {
         "law": "backstepping",
+        "track": "planned",             # legs joined by turns the ship can sail (docs)
+        "turn_design_speed_mps": 7.2,   # K, T below were identified at 7.2 m/s
+        "turn_drift_m": 74.0,           # steady turns: drift 5.6 deg at R 776 m ... 8.9 at 455 m
         "amplitude_deg": 45.0,
         "gain_per_m": 0.001,            # guidance slower than the heading loop (see docs)
         "weight_present": 1.0,

@@ -17,10 +17,12 @@ from autopilot.units import wrap_pi
 @dataclass(frozen=True)
 class GuidanceOutput:
     psi_d_rad: float            # virtual (desired) heading
-    cross_track_m: float        # y_e to the active leg, positive right of the leg
-    leg_angle_rad: float        # theta of the active leg
+    cross_track_m: float        # y_e to the active leg (planned track: to the track)
+    leg_angle_rad: float        # theta of the active leg (planned track: of the track here)
     sideslip_rad: float         # beta used (filtered), course = psi + beta
     weighted_error_m: float     # y_E of Eq. 11 for the active leg (diagnostic)
+    rate_ff_rad_s: float = 0.0  # planned track: desired yaw rate U kappa of the turn
+    accel_ff_rad_s2: float = 0.0  # planned track: its rate U^2 dkappa/ds
 
 
 def virtual_heading(weighted_error_m: float, leg_angle_rad: float, sideslip_rad: float,

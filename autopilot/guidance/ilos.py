@@ -31,14 +31,24 @@ class IlosGuidance:
         self._leg = -1
 
     def update(self, path: Path, active_index: int, state: PredictionInput, dt: float) -> GuidanceOutput:
-        p = self.params
         leg = path.leg_to(active_index)
-        if active_index != self._leg:
-            self._leg, self._y_int_m = active_index, 0.0
         _, y_e = leg.errors(state.north_m, state.east_m)
+        psi_d, y_eff = self.steer(y_e, leg.theta_rad, active_index, dt)
+        return GuidanceOutput(psi_d, y_e, leg.theta_rad, 0.0, y_eff)
+
+    def steer(self, y_e: float, theta_rad: float, leg_key: int, dt: float) -> tuple[float, float]:
+        """ILOS course demand for cross-track error y_e [m] to a path of direction theta.
+
+        Args:
+            leg_key: identifies the leg; a change restarts the integral. dt: step [s].
+        Returns:
+            (chi_d [rad], the effective error y_e + sigma y_int [m]).
+        """
+        p = self.params
+        if leg_key != self._leg:
+            self._leg, self._y_int_m = leg_key, 0.0
         delta_m, sigma = p.ilos_lookahead_m, p.ilos_integral_gain
         y_eff = y_e + sigma * self._y_int_m
         if abs(y_e) < p.ilos_integration_band_m:   # conditional integration: no windup in turns
             self._y_int_m += dt * delta_m * y_e / (y_eff * y_eff + delta_m * delta_m)
-        psi_d = wrap_pi(leg.theta_rad - math.atan2(y_eff, delta_m))
-        return GuidanceOutput(psi_d, y_e, leg.theta_rad, 0.0, y_eff)
+        return wrap_pi(theta_rad - math.atan2(y_eff, delta_m)), y_eff

@@ -13,6 +13,10 @@ class GuidanceParams:
     """Path-following guidance settings; see docs/controller.md for each choice."""
 
     law: Literal["backstepping", "ilos"] = "backstepping"
+    # planned: steer along a planned track (legs joined by turns the ship can sail,
+    # autopilot.guidance.planner); polyline: steer to the legs, switch at each waypoint
+    # (the paper's method, and this project's guidance before the planned track)
+    track: Literal["planned", "polyline"] = "polyline"
     # Eq. 12 psi_d = -A tanh(g y_E) - beta + theta; the paper's c1 (amplitude) and c0 (gain).
     amplitude_deg: float = 45.0
     gain_per_m: float = 0.003
@@ -25,9 +29,25 @@ class GuidanceParams:
     prediction_mode: Literal["leg_aware", "literal"] = "leg_aware"
     switching: Literal["circle", "normal_line", "either"] = "either"
     acceptance_radius_m: float = 750.0   # circle of acceptance = wheel-over distance
-    # > 0: size each waypoint's circle by its turn, max(acceptance_radius_m, R tan(|turn|/2)),
-    # the wheel-over distance of a turn on a circle of this radius; 0: one fixed circle.
+    # The turn radius R (ground-station WP_TURN_RADIUS). planned: > 0 replaces the design
+    # radius of every turn (never below the least radius); polyline: > 0 sizes each
+    # waypoint's circle by its turn, max(acceptance_radius_m, R tan(|turn|/2)), the
+    # wheel-over distance of a turn on a circle of this radius. 0: automatic / fixed circle.
     wheel_over_turn_radius_m: float = 0.0
+    # Planned track: turns sized with the design Nomoto model (heading.nomoto_*) in space,
+    # c = K/U_d, T_s = T U_d (autopilot.guidance.turns); U_d: the speed K and T hold at.
+    turn_design_speed_mps: float = 7.2
+    turn_arc_rudder_deg: float = 10.0        # steady rudder on a design arc (design radius)
+    turn_peak_rudder_deg: float = 20.0       # the most the design turn's transitions ask for
+    turn_least_arc_rudder_deg: float = 15.0  # the least radius (short legs) ...
+    turn_least_peak_rudder_deg: float = 25.0  # ... and its transitions' peak rudder
+    # Drift angle in a turn per unit curvature, beta_turn = -D kappa [m] (course = heading +
+    # beta; the hull sails crabwise, bow inside the turn). Fed forward on the planned track
+    # so the sideslip filter only has to follow the rest (current, wind). 0 = off.
+    turn_drift_m: float = 0.0
+    # Euler prediction on the planned track: the applied rudder plus the plan's change
+    # ahead (planned) or the applied rudder held (held, the paper's reading).
+    prediction_rudder: Literal["planned", "held"] = "planned"
     sideslip_filter_s: float = 90.0      # low-pass time constant of beta (0 = unfiltered)
     use_sideslip: bool = True            # include -beta in Eq. 12
     # ILOS baseline (Fossen): chi_d = theta - atan((y_e + sigma y_int) / Delta)
@@ -52,6 +72,16 @@ class GuidanceParams:
             raise ConfigError(f"acceptance_radius_m={self.acceptance_radius_m}: expected >= 0")
         if self.wheel_over_turn_radius_m < 0.0:
             raise ConfigError(f"wheel_over_turn_radius_m={self.wheel_over_turn_radius_m}: expected >= 0")
+        if self.turn_drift_m < 0.0:
+            raise ConfigError(f"turn_drift_m={self.turn_drift_m}: expected >= 0")
+        if self.turn_design_speed_mps <= 0.0:
+            raise ConfigError(f"turn_design_speed_mps={self.turn_design_speed_mps}: expected > 0")
+        if not (0.0 < self.turn_arc_rudder_deg < self.turn_peak_rudder_deg <= 45.0
+                and self.turn_arc_rudder_deg <= self.turn_least_arc_rudder_deg
+                < self.turn_least_peak_rudder_deg <= 45.0
+                and self.turn_peak_rudder_deg <= self.turn_least_peak_rudder_deg):
+            raise ConfigError("turn rudders: expected 0 < arc < peak <= least peak <= 45 and "
+                              "arc <= least arc < least peak [deg]")
         if self.sideslip_filter_s < 0.0:
             raise ConfigError(f"sideslip_filter_s={self.sideslip_filter_s}: expected >= 0")
         if self.ilos_integration_band_m <= 0.0:

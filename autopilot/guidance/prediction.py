@@ -4,14 +4,19 @@ The design model (Eq. 3) is integrated forward with explicit Euler from the pres
 state, rudder and disturbance estimate held:
     x' = U cos(psi + beta), y' = U sin(psi + beta), psi' = r, r' = -r/T + b0 delta + f_hat.
 Each predicted point is assigned to the leg it would be on by running the same
-waypoint-switching rule along the predicted track (docs/controller.md).
+waypoint-switching rule along the predicted track (docs/controller.md). On a planned track
+(`predict_track_errors`) each point is judged against the track at its own nearest point.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
 
 from autopilot.guidance.path import Path, SwitchRule, passed_waypoint
+from autopilot.guidance.track import PlannedTrack
 
 
 @dataclass(frozen=True)
@@ -77,3 +82,62 @@ def predict_errors(p: PredictionInput, path: Path, active_index: int, steps: int
         dn, de = n - active.start_n_m, e - active.start_e_m
         errs_active.append(-dn * active.sin_t + de * active.cos_t)
     return PredictedErrors(tuple(legs), tuple(errs), tuple(errs_active))
+
+
+def predict_track_errors(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
+                         step_s: float, planned_rudder: bool, drift_m: float = 0.0) -> np.ndarray:
+    """Euler prediction (Eq. 8-9) judged against the planned track: errors e(k+j), Eq. 10.
+
+    Each predicted point is measured against the track at its own nearest point, i.e. with
+    the track's own direction there (the leg-aware idea of `predict_errors`, generalised to
+    a continuous track). The rudder is the one applied now, held (`planned_rudder` False, as
+    the paper), or that rudder plus the change of the design model's feed-forward along the
+    track ahead, `(T U^2 kappa' + U kappa) / K` at s0 + U j T1 (`planned_rudder` True): the
+    ship will be commanded the planned turn, so its prediction sails it too, and what is
+    left is the error the present state (disturbance, offset, heading error) would cause.
+
+    Args:
+        p: present state (sideslip already filtered). track: the planned track.
+        s0_m: arc length of the present nearest point. steps: n (>= 1). step_s: T1 [s].
+        planned_rudder: see above; then the sideslip also follows the plan's drift angle,
+            beta_j = beta + D (kappa(s0) - kappa(s_j)) with D = drift_m.
+    Returns:
+        Signed cross-track errors of the n predicted points [m] (positive right of the track).
+    """
+    speed, beta = p.speed_mps, p.sideslip_rad
+    hints = s0_m + speed * step_s * np.arange(1, steps + 1)
+    inv_t = 1.0 / p.time_constant_s
+    accel0 = p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2
+    if planned_rudder:
+        kap, dkap = track.kappa_at(np.concatenate(([s0_m], hints[:-1])))
+        # b0 * delta_ff = (U^2 kappa' + U kappa / T): the yaw acceleration the plan asks for
+        accel_ff = speed * speed * dkap + speed * kap * inv_t
+        accel = accel0 + (accel_ff - accel_ff[0])
+        betas = beta + drift_m * (kap[0] - kap)
+    else:
+        accel = np.full(steps, accel0)
+        betas = np.full(steps, beta)
+    # explicit Euler, vectorised: r_{j+1} = q r_j + T1 a_j (q = 1 - T1/T), psi_{j+1} = psi_j + T1 r_j,
+    # position_{j+1} = position_j + T1 U (cos, sin)(psi_j + beta_j)
+    q = 1.0 - step_s * inv_t
+    powers = _powers(q, steps)
+    r = powers * p.yaw_rate_rad_s + step_s * (_lower(q, steps) @ accel)   # r_0 .. r_{n-1}
+    psi = p.heading_rad + step_s * np.concatenate(([0.0], np.cumsum(r[:-1])))
+    chi = psi + betas
+    ns = p.north_m + step_s * speed * np.cumsum(np.cos(chi))
+    es = p.east_m + step_s * speed * np.cumsum(np.sin(chi))
+    return track.project_many(ns, es, hints)
+
+
+@lru_cache(maxsize=8)
+def _powers(q: float, steps: int) -> np.ndarray:
+    """q^j for j = 0 .. steps - 1."""
+    return q ** np.arange(steps)
+
+
+@lru_cache(maxsize=8)
+def _lower(q: float, steps: int) -> np.ndarray:
+    """M[j, i] = q^(j - 1 - i) for i < j (0 elsewhere): r_j = q^j r_0 + T1 sum_i M[j, i] a_i."""
+    j = np.arange(steps)[:, None]
+    i = np.arange(steps)[None, :]
+    return np.where(i < j, q ** np.maximum(j - 1 - i, 0), 0.0)

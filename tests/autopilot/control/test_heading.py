@@ -101,10 +101,12 @@ def test_unknown_controller_key_names_the_key():
         controller_config({"heading": {"kp_typo": 1.0}})
 
 
-def test_reconfigure_keeps_path_and_leg():
-    ctl = PathController(controller_config({}))
+@pytest.mark.parametrize("track", ["planned", "polyline"])
+def test_reconfigure_keeps_path_and_leg(track):
+    ctl = PathController(controller_config({"guidance": {"track": track}}))
     ctl.set_path([Waypoint(0, 0), Waypoint(1000, 0), Waypoint(1000, 1000)])
-    nav = NavState(0.0, 900.0, 0.0, 0.0, 7.0, 0.0)
+    # past the corner on the second leg: inside the 650 m circle, and past the turn's middle
+    nav = NavState(0.0, 1000.0, 300.0, math.pi / 2, 7.0, math.pi / 2)
     ctl.update(nav, 0.0, 0.1)
     assert ctl.active_index == 2
     ctl.reconfigure(controller_config({"heading": {"kp_per_s2": 0.004}}), nav, 0.0)

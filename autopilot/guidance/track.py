@@ -1,0 +1,237 @@
+"""The planned track, sampled: position, direction and curvature against arc length s.
+
+Made by `autopilot.guidance.planner.plan_track`; used by the track guidance, the Euler
+prediction against the track, and the scoring in `hil.track_metrics`. The track is stored as
+nodes every `ds_m` of arc length (chord error below 2 cm at the least turning radius);
+between nodes position is the chord, direction and curvature are interpolated, so
+cross-track error and direction are continuous along and across the track.
+
+Signs as in autopilot.guidance.path: the cross-track error is positive when the ship is to
+the right (starboard side) of the track's direction theta; curvature is positive for a
+starboard turn (theta growing).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.units import wrap_pi
+
+
+@dataclass(frozen=True)
+class TrackPoint:
+    """The nearest point of the track to a position."""
+
+    s_m: float                  # arc length of the nearest point
+    cross_m: float              # signed distance, positive right of the track
+    theta_rad: float            # track direction there, clockwise from north, in [-pi, pi)
+    kappa_per_m: float          # curvature there, positive to starboard
+    dkappa_per_m2: float        # d kappa / d s
+
+
+@dataclass(frozen=True)
+class TurnInfo:
+    """One planned turn (or an initial join) for diagnostics, scoring and warnings."""
+
+    index: int                  # waypoint index of the turn (0: the join from the start pose)
+    turn_rad: float             # signed course change of the polyline there
+    radius_m: float             # arc radius used
+    start_s_m: float            # where the curvature starts
+    end_s_m: float              # where the track is straight again
+    fitted: bool                # False: could not fit its legs; overshoots and rejoins
+
+
+@dataclass(frozen=True)
+class TrackWarning:
+    """A turn that does not fit its legs at the least radius (said at upload)."""
+
+    index: int                  # waypoint index in the planned polyline
+    needed_radius_m: float | None   # radius that would fit, None when none does
+    least_radius_m: float
+
+    def text(self, label: str | None = None) -> str:
+        """A STATUSTEXT (<= 50 characters), e.g. 'WP3 turn needs R<=210m (least 573m)'."""
+        name = label or f"WP{self.index}"
+        if self.needed_radius_m is None:
+            msg = f"{name} turn cannot fit its legs: overshoots"
+        else:
+            msg = (f"{name} turn needs R<={self.needed_radius_m:.0f}m "
+                   f"(least {self.least_radius_m:.0f}m)")
+        return msg[:50]
+
+
+class PlannedTrack:
+    """A sampled planned track with nearest-point queries.
+
+    Args:
+        s, north, east, theta, kappa, dkappa: node arrays (theta unwrapped, continuous).
+        waypoint_s: arc length at which each waypoint of the polyline counts as passed
+            (index 0, the start, is 0); the last is the final waypoint.
+        turns: the planned turns. warnings: turns that did not fit.
+    """
+
+    def __init__(self, s: np.ndarray, north: np.ndarray, east: np.ndarray, theta: np.ndarray,
+                 kappa: np.ndarray, dkappa: np.ndarray, waypoint_s: tuple[float, ...],
+                 turns: tuple[TurnInfo, ...], warnings: tuple[TrackWarning, ...],
+                 waypoints: tuple[tuple[float, float], ...]) -> None:
+        self.s = s
+        self.north = north
+        self.east = east
+        self.theta = theta
+        self.kappa = kappa
+        self.dkappa = dkappa
+        self.waypoint_s = waypoint_s
+        self.turns = turns
+        self.warnings = warnings
+        self.waypoints = waypoints
+        self.ds_m = float(s[1] - s[0]) if len(s) > 1 else 1.0
+        self._dn = np.diff(north)
+        self._de = np.diff(east)
+        self._len2 = np.maximum(self._dn ** 2 + self._de ** 2, 1e-12)
+        self._len = np.sqrt(self._len2)
+        self._ds = np.maximum(np.diff(s), 1e-12)
+        self._nodes = np.column_stack((north, east, theta, kappa))
+        self._dnodes = np.diff(self._nodes, axis=0)
+
+    @property
+    def length_m(self) -> float:
+        return float(self.s[-1])
+
+    @property
+    def end_s_m(self) -> float:
+        """Arc length of the final waypoint (the run-out beyond it follows the last leg)."""
+        return self.waypoint_s[-1]
+
+    def _index(self, s_m: float) -> int:
+        return int(min(max(s_m / self.ds_m, 0.0), len(self.s) - 2))
+
+    def at(self, s_m: float) -> tuple[float, float, float, float, float]:
+        """(north, east, theta, kappa, dkappa) at arc length s_m (clamped to the track)."""
+        s_m = min(max(s_m, 0.0), self.length_m)
+        k = self._index(s_m)
+        t = min(max((s_m - self.s[k]) / max(self.s[k + 1] - self.s[k], 1e-12), 0.0), 1.0)
+        lerp = lambda arr: float(arr[k] + t * (arr[k + 1] - arr[k]))  # noqa: E731
+        return (lerp(self.north), lerp(self.east), wrap_pi(lerp(self.theta)), lerp(self.kappa),
+                lerp(self.dkappa))
+
+    def kappa_at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(kappa, dkappa) at many arc lengths (clamped), linearly interpolated."""
+        s_m = np.clip(s_m, 0.0, self.length_m)
+        return np.interp(s_m, self.s, self.kappa), np.interp(s_m, self.s, self.dkappa)
+
+    def locate(self, north_m: float, east_m: float, s_hint_m: float, back_m: float = 150.0,
+               ahead_m: float = 400.0) -> TrackPoint:
+        """Nearest point of the track within [s_hint - back, s_hint + ahead].
+
+        When the nearest point is at the window's edge the window moves (up to 20 times),
+        so a large jump is followed, but the search stays local: a track that comes back
+        near itself (a loop) is not confused with its other branch.
+        """
+        lo = s_hint_m - back_m
+        hi = s_hint_m + ahead_m
+        for _ in range(20):
+            i0 = self._index(lo)
+            i1 = min(self._index(hi) + 1, len(self._dn))
+            k, t, d2 = self._nearest_in(north_m, east_m, i0, i1)
+            if k == i0 and t <= 0.0 and i0 > 0:
+                lo, hi = lo - (ahead_m + back_m) * 0.5, lo + back_m
+                continue
+            if k == i1 - 1 and t >= 1.0 and i1 < len(self._dn):
+                lo, hi = hi - back_m, hi + (ahead_m + back_m) * 0.5
+                continue
+            break
+        return self._point(north_m, east_m, k, t, d2)
+
+    def _nearest_in(self, n: float, e: float, i0: int, i1: int) -> tuple[int, float, float]:
+        an, ae = self.north[i0:i1], self.east[i0:i1]
+        dn, de = self._dn[i0:i1], self._de[i0:i1]
+        t = np.clip(((n - an) * dn + (e - ae) * de) / self._len2[i0:i1], 0.0, 1.0)
+        rn, re = n - an - t * dn, e - ae - t * de
+        d2 = rn * rn + re * re
+        j = int(np.argmin(d2))
+        return i0 + j, float(t[j]), float(d2[j])
+
+    def _point(self, n: float, e: float, k: int, t: float, d2: float) -> TrackPoint:
+        cross = (-(n - self.north[k]) * self._de[k] + (e - self.east[k]) * self._dn[k]) / self._len[k]
+        dist = math.sqrt(d2)
+        signed = math.copysign(dist, cross) if dist > 0.0 else 0.0
+        th = self.theta[k] + t * (self.theta[k + 1] - self.theta[k])
+        kap = self.kappa[k] + t * (self.kappa[k + 1] - self.kappa[k])
+        dk = self.dkappa[k] + t * (self.dkappa[k + 1] - self.dkappa[k])
+        return TrackPoint(float(self.s[k] + t * self._len[k]), signed, wrap_pi(float(th)),
+                          float(kap), float(dk))
+
+    def locate_many(self, north_m: np.ndarray, east_m: np.ndarray, s_hint_m: np.ndarray,
+                    half_window_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest points of many positions, each searched within +-half_window of its hint.
+
+        Vectorised in two passes (nodes every 4 ds, then the segments around the best one).
+
+        Returns:
+            (s [m], signed cross-track error [m], theta [rad, unwrapped]) per position.
+        """
+        north_m = np.asarray(north_m, dtype=float)
+        east_m = np.asarray(east_m, dtype=float)
+        stride = 4
+        last = len(self.s) - 1
+        w = max(int(half_window_m / (self.ds_m * stride)), 1)
+        base = np.clip(np.round(np.asarray(s_hint_m) / self.ds_m).astype(int), 0, last)
+        idx = np.clip(base[:, None] + stride * np.arange(-w, w + 1)[None, :], 0, last)
+        d2 = (self.north[idx] - north_m[:, None]) ** 2 + (self.east[idx] - east_m[:, None]) ** 2
+        best = idx[np.arange(len(base)), np.argmin(d2, axis=1)]
+        seg = np.clip(best[:, None] + np.arange(-stride, stride)[None, :], 0, last - 1)
+        an, ae = self.north[seg], self.east[seg]
+        dn, de = self._dn[seg], self._de[seg]
+        pn, pe = north_m[:, None] - an, east_m[:, None] - ae
+        t = np.clip((pn * dn + pe * de) / self._len2[seg], 0.0, 1.0)
+        rn, re = pn - t * dn, pe - t * de
+        dd = rn * rn + re * re
+        j = np.argmin(dd, axis=1)
+        rows = np.arange(len(base))
+        k, tj = seg[rows, j], t[rows, j]
+        cross = (-pn[rows, j] * de[rows, j] + pe[rows, j] * dn[rows, j]) / self._len[k]
+        dist = np.sqrt(dd[rows, j])
+        signed = np.where(cross < 0.0, -dist, dist)
+        theta = self.theta[k] + tj * (self.theta[k + 1] - self.theta[k])
+        return self.s[k] + tj * self._len[k], signed, theta
+
+    def project_many(self, north_m: np.ndarray, east_m: np.ndarray, s_hint_m: np.ndarray,
+                     iterations: int = 2) -> np.ndarray:
+        """Signed cross-track errors of many positions by Newton steps along the track.
+
+        From each hint, s moves by the along-track offset of the point in the track's local
+        frame, divided by (1 - kappa y) (the local scale of a curved track), at most 400 m
+        a step; after `iterations` steps the error is measured at the final s. Fast
+        (vectorised interpolation) and exact on straights; on curves it converges for
+        points closer to the track than its radius, as the predicted points are.
+
+        Returns:
+            Signed cross-track errors [m], positive right of the track.
+        """
+        length = self.length_m
+        s = np.minimum(np.maximum(np.asarray(s_hint_m, dtype=float), 0.0), length)
+        last = len(self.s) - 2
+        inv_ds = 1.0 / self.ds_m
+        for it in range(iterations + 1):
+            k = np.minimum((s * inv_ds).astype(np.intp), last)
+            t = (s - self.s[k]) / self._ds[k]
+            v = self._nodes[k] + t[:, None] * self._dnodes[k]     # north, east, theta, kappa
+            dn = north_m - v[:, 0]
+            de = east_m - v[:, 1]
+            c, sn = np.cos(v[:, 2]), np.sin(v[:, 2])
+            cross = de * c - dn * sn
+            if it == iterations:
+                break
+            scale = np.minimum(np.maximum(1.0 - v[:, 3] * cross, 0.3), 3.0)
+            step = np.minimum(np.maximum((dn * c + de * sn) / scale, -400.0), 400.0)
+            s = np.minimum(np.maximum(s + step, 0.0), length)
+        return cross
+
+    def turn_at(self, s_m: float) -> TurnInfo | None:
+        """The turn whose curved part contains s_m, if any."""
+        for tr in self.turns:
+            if tr.start_s_m <= s_m <= tr.end_s_m:
+                return tr
+        return None

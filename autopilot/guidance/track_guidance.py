@@ -1,0 +1,84 @@
+"""Guidance along the planned track: the paper's law on the track, or ILOS on it.
+
+Backstepping (paper Eq. 11-12) with the error and direction of the track's nearest point,
+`psi_d = theta(s) - A tanh(g y_E) - beta`, `y_E = P e(k) + Q sum e(k+j)`, where each
+predicted point's error e(k+j) is measured against the track at its own nearest point
+(`predict_track_errors`). ILOS (Fossen) likewise uses the track's error and direction.
+Both hand the heading controller the turn's feed-forward: the desired yaw rate
+`r_d = U kappa(s)` and its rate `U^2 dkappa/ds` at the nearest point (docs/controller.md).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from autopilot.guidance.backstepping import BacksteppingGuidance, GuidanceOutput
+from autopilot.guidance.ilos import IlosGuidance
+from autopilot.guidance.params import GuidanceParams
+from autopilot.guidance.prediction import PredictionInput, predict_track_errors
+from autopilot.guidance.track import PlannedTrack, TrackPoint
+from autopilot.units import wrap_pi
+
+
+def turn_feedforward(point: TrackPoint, speed_mps: float, drift_m: float) -> tuple[float, float]:
+    """(r_d [rad/s], r_d' [rad/s^2]) of the track at point for a ship at speed_mps.
+
+    r_d = U kappa + U D kappa': the course turns at U kappa and the heading also follows
+    the turn's drift angle -D kappa (drift_m = D); r_d' = U^2 kappa' (the drift's second
+    derivative is left out: kappa'' is not sampled).
+    """
+    u = speed_mps
+    return u * point.kappa_per_m + u * drift_m * point.dkappa_per_m2, u * u * point.dkappa_per_m2
+
+
+class TrackBackstepping(BacksteppingGuidance):
+    """Eq. 11-12 on the planned track.
+
+    beta = -D kappa(s) + LPF(beta_measured + D kappa(s)): the turn's drift angle is known
+    from the plan, so the low-pass (sideslip_filter_s) only follows the rest (current, wind)
+    and does not lag each turn.
+    """
+
+    def update_track(self, track: PlannedTrack, point: TrackPoint, state: PredictionInput,
+                     dt: float) -> GuidanceOutput:
+        """One guidance step.
+
+        Args:
+            track: the planned track. point: the ship's nearest point on it.
+            state: present state; its sideslip_rad is the raw measurement (filtered here).
+            dt: time since the last update [s].
+        """
+        p = self.params
+        beta_turn = -p.turn_drift_m * point.kappa_per_m
+        beta = 0.0
+        if p.use_sideslip:
+            beta = beta_turn + self.filtered_sideslip(state.sideslip_rad - beta_turn, dt)
+        y_big = p.weight_present * point.cross_m
+        if p.prediction_steps > 0:
+            errs = predict_track_errors(replace(state, sideslip_rad=beta), track, point.s_m,
+                                        p.prediction_steps, p.prediction_step_s,
+                                        p.prediction_rudder == "planned",
+                                        p.turn_drift_m if p.use_sideslip else 0.0)
+            y_big += p.weight_future * float(errs.sum())
+        psi_d = wrap_pi(point.theta_rad - p.amplitude_rad * math.tanh(p.gain_per_m * y_big) - beta)
+        rate, accel = turn_feedforward(point, state.speed_mps, p.turn_drift_m if p.use_sideslip else 0.0)
+        return GuidanceOutput(psi_d, point.cross_m, point.theta_rad, beta, y_big, rate, accel)
+
+
+class TrackIlos(IlosGuidance):
+    """ILOS on the planned track; the integral restarts when a waypoint is passed."""
+
+    def update_track(self, track: PlannedTrack, point: TrackPoint, state: PredictionInput,
+                     dt: float, active_index: int) -> GuidanceOutput:
+        """One guidance step (arguments as TrackBackstepping.update_track; active_index:
+        the waypoint steered to, whose change restarts the integral)."""
+        drift = self.params.turn_drift_m
+        chi_d, y_eff = self.steer(point.cross_m, point.theta_rad, active_index, dt)
+        beta_turn = -drift * point.kappa_per_m      # the turn's known crab; the integral the rest
+        rate, accel = turn_feedforward(point, state.speed_mps, drift)
+        return GuidanceOutput(wrap_pi(chi_d - beta_turn), point.cross_m, point.theta_rad, beta_turn,
+                              y_eff, rate, accel)
+
+
+def make_track_guidance(params: GuidanceParams) -> TrackBackstepping | TrackIlos:
+    return TrackBackstepping(params) if params.law == "backstepping" else TrackIlos(params)
