@@ -52,13 +52,26 @@ DEFAULT: dict[str, Any] = {
         "amplitude_deg": 45.0,
         "gain_per_m": 0.001,            # guidance slower than the heading loop (see docs)
         "weight_present": 1.0,
-        "weight_future": 0.1,
+        # Q = 0.05 (W = P + n Q = 3): with 0.1 a large error (the paper's 100 m start) runs
+        # into a rudder-saturated limit cycle on the planned track (docs/results.md)
+        "weight_future": 0.05,
         "prediction_steps": 40,
         "prediction_step_s": 1.75,      # 70 s horizon, about 2.6 L at 7 m/s
         "prediction_mode": "leg_aware",
+        "prediction_rudder": "planned",
         "switching": "either",
-        "acceptance_radius_m": 650.0,   # about 3.4 L wheel-over distance
-        "sideslip_filter_s": 30.0,
+        "acceptance_radius_m": 650.0,   # about 3.4 L wheel-over distance (polyline only)
+        # the turn's drift angle is fed forward, so the filter follows only current and
+        # wind: 15 s (the polyline variant used 30 s, see guidance.track below)
+        "sideslip_filter_s": 15.0,
+        # Turns (docs/controller.md, "Planned track"): on the paper's disturbances the wave
+        # drift moment alone takes 7-13 deg of starboard rudder on straights (up to 21), so
+        # the turns ask at most 12 deg (16 at the least radius): design radius 1432 m
+        # (6 deg on the arc), least 859 m (10 deg).
+        "turn_arc_rudder_deg": 6.0,
+        "turn_peak_rudder_deg": 12.0,
+        "turn_least_arc_rudder_deg": 10.0,
+        "turn_least_peak_rudder_deg": 16.0,
         # ILOS baseline (guidance.law: ilos), tuned by the scan in docs/results.md
         "ilos_lookahead_m": 600.0,
         "ilos_integral_gain": 2.5,
