@@ -94,7 +94,8 @@ class CanBusError(Exception):
 
 @dataclass(frozen=True)
 class CanId:
-    """A DroneCAN 29-bit identifier, split into its fields (can-servo.md section 1.1)."""
+    """A DroneCAN 29-bit identifier, split into its fields (DroneCAN specification, CAN bus
+    transport layer: priority, data type or service type, source and destination node)."""
 
     priority: int
     service: bool
@@ -120,11 +121,6 @@ def parse_can_id(arbitration_id: int) -> CanId:
     if source == 0:
         return CanId(priority, False, 0, (arbitration_id >> 8) & 0x3)
     return CanId(priority, False, source, (arbitration_id >> 8) & 0xFFFF)
-
-
-def message_can_id(priority: int, dtid: int, source_node_id: int) -> int:
-    """The 29-bit ID of a message broadcast (pure; used by tests and tools)."""
-    return ((priority & 0x1F) << 24) | ((dtid & 0xFFFF) << 8) | (source_node_id & 0x7F)
 
 
 # ---------------------------------------------------------------------------------------
@@ -396,11 +392,6 @@ def make_node_info_response(name: str, uptime_s: float, health: int, mode: int,
     resp.software_version.minor = sw_minor
     resp.name = name
     return resp
-
-
-def type_name(payload: Any) -> str:
-    """Full DSDL name of a decoded payload, e.g. "uavcan.equipment.actuator.Status"."""
-    return dronecan.get_dronecan_data_type(payload).full_name
 
 
 # ---------------------------------------------------------------------------------------
