@@ -21,6 +21,7 @@ from autopilot.guidance.path import Path
 from autopilot.types import Waypoint
 from autopilot.units import wrap_pi
 from hil.lockstep import RunResult
+from hil.track_metrics import track_score
 
 
 def _turn_signs(waypoints: tuple[tuple[float, float], ...]) -> dict[int, float]:
@@ -85,7 +86,7 @@ def score(result: RunResult) -> dict[str, Any]:
     r_err = np.abs(tr["r_hat_deg_s"] - tr["r_deg_s"])
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     max_os = max((tt["overshoot_m"] for tt in turns), default=0.0)
-    return {
+    out = {
         "scenario": sc.name,
         "seed": sc.seed,
         "preset": cfg.preset,
@@ -114,3 +115,5 @@ def score(result: RunResult) -> dict[str, Any]:
         "wall_time_s": result.wall_time_s,
         "real_time_factor": duration / result.wall_time_s if result.wall_time_s > 0 else None,
     }
+    out["track"] = track_score(result)      # the planned-track view (hil/track_metrics.py)
+    return out

@@ -34,9 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.control.path_controller import turn_design
-from autopilot.guidance.planner import plan_track
-from autopilot.guidance.track import PlannedTrack
+from autopilot.control.path_controller import PlannedTrack, planned_track
 from autopilot.types import Waypoint
 from hil.lockstep import RunResult
 
@@ -49,8 +47,7 @@ STARTUP_S = 180.0
 
 def planned_track_of(result: RunResult) -> PlannedTrack:
     """The planned track of the run's waypoints and controller configuration."""
-    return plan_track([Waypoint(n, e) for n, e in result.scenario.waypoints],
-                      turn_design(result.controller))
+    return planned_track(result.controller, [Waypoint(n, e) for n, e in result.scenario.waypoints])
 
 
 def progress(track: PlannedTrack, north_m: np.ndarray, east_m: np.ndarray,

@@ -87,6 +87,15 @@ def turn_design(cfg: ControllerConfig) -> TurnDesign:
                                   g.wheel_over_turn_radius_m)
 
 
+def planned_track(cfg: ControllerConfig, waypoints: Sequence[Waypoint],
+                  start_heading_rad: float | None = None) -> PlannedTrack:
+    """The track PathController plans for these waypoints with configuration cfg.
+
+    For scoring and plots (hil.track_metrics): the same planner, whatever `guidance.track`.
+    """
+    return plan_track(waypoints, turn_design(cfg), start_heading_rad)
+
+
 class PathController:
     """Guidance (backstepping with Euler prediction, or ILOS) + heading control (ADRC or PID).
 

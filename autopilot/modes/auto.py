@@ -73,6 +73,34 @@ def build_segment(items: tuple[MissionItem, ...], start_seq: int, frame: LocalFr
     return seg
 
 
+def warning_texts(warnings, seqs: list[int], offset: int) -> list[str]:
+    """STATUSTEXTs of the planned track's warnings; path index i is seqs[i - offset]."""
+    out = []
+    for w in warnings:
+        i = w.index - offset
+        out.append(w.text(f"WP{seqs[i]}" if 0 <= i < len(seqs) else None))
+    return out
+
+
+def upload_warnings(ctx, items: tuple[MissionItem, ...], nav: NavState | None) -> list[str]:
+    """What AUTO would warn about this mission's turns, said at upload (STATUSTEXTs).
+
+    The path starts at the boat (or, without a position, at the first waypoint), as AUTO's.
+    """
+    if ctx.frame is None:
+        return []
+    seg = build_segment(items, 1, ctx.frame, ctx.home_local())
+    start = [Waypoint(nav.north_m, nav.east_m)] if nav is not None else []
+    path = start + seg.waypoints
+    if len(path) < 2:
+        return []
+    try:
+        warnings = ctx.controller.check_path(path)
+    except ValueError:            # a repeated point: AUTO drops it at entry
+        return []
+    return warning_texts(warnings, seg.seqs, len(start))
+
+
 class Auto(Mode):
     """The mission with the paper's guidance and ADRC (through PathController)."""
 
@@ -114,7 +142,10 @@ class Auto(Mode):
             return False
         self._seg = seg
         path = [Waypoint(nav.north_m, nav.east_m)] + seg.waypoints
-        ctx.controller.set_path(path, active_index=1)
+        # a planned track starts with a turn from the present heading onto the first leg
+        warnings = ctx.controller.set_path(path, active_index=1, start_heading_rad=nav.heading_rad)
+        for text in warning_texts(warnings or (), seg.seqs, 1):
+            ctx.text(SEV_WARNING, text)
         ctx.controller.reset(nav, ctx.rudder_applied_rad)
         self._activate(1)
         return True

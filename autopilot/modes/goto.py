@@ -6,9 +6,17 @@ import math
 from autopilot.modes.base import GUIDED, HOLD, RTL, SEV_INFO, Mode, TargetedMode, distance_m
 from autopilot.types import NavState, RudderCommand, Waypoint
 
+MIN_GOTO_M = 1.0     # a target this close needs no path (the controller refuses a 0 m leg)
+
 
 class _GoTo(Mode):
-    """Steer a two-point path from the boat's position at entry to a target."""
+    """Steer from the boat's position at entry to a target.
+
+    The path is the two points, planned (with the controller's `guidance.track: planned`)
+    as a track: a turn from the present heading onto the straight line to the target, then
+    that line, flown by the same guidance and heading control as a mission; arrival (within
+    the arrival radius or across the target's normal line) as before.
+    """
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
@@ -24,8 +32,13 @@ class _GoTo(Mode):
         self._target = target
         self._arrived = False
         self._course_rad = math.atan2(target[1] - nav.east_m, target[0] - nav.north_m)
+        if math.hypot(target[0] - nav.north_m, target[1] - nav.east_m) < MIN_GOTO_M:
+            self._arrived = True              # already there: no path to plan
+            self._on_arrival()
+            return
         ctx.controller.set_path([Waypoint(nav.north_m, nav.east_m),
-                                 Waypoint(target[0], target[1], self._arrive_m())], active_index=1)
+                                 Waypoint(target[0], target[1], self._arrive_m())], active_index=1,
+                                start_heading_rad=nav.heading_rad)
         ctx.controller.reset(nav, ctx.rudder_applied_rad)
 
     def _on_arrival(self) -> None:

@@ -14,15 +14,19 @@ from hil.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 PRED = ROOT / "configs/scenarios/paper_prediction.yaml"
+# The paper's method as the default preset ran it before the planned track (docs/results.md,
+# "today's polyline default"); the planned default is checked in tests/hil/test_track_metrics.py
+POLYLINE = [("controller.guidance.track", "polyline"), ("controller.guidance.weight_future", 0.1),
+            ("controller.guidance.sideslip_filter_s", 30.0)]
 
 
 @pytest.fixture(scope="module")
 def default_run():
-    res = run_lockstep(load_scenario(PRED))
+    res = run_lockstep(load_scenario(PRED, POLYLINE))
     return res, score(res)
 
 
-def test_default_preset_meets_the_targets_on_the_paper_mission(default_run):
+def test_polyline_default_meets_the_targets_on_the_paper_mission(default_run):
     _, m = default_run
     assert m["waypoints_reached"] == m["waypoints_total"] == 5
     assert m["max_overshoot_m"] <= 30.0
@@ -33,7 +37,7 @@ def test_default_preset_meets_the_targets_on_the_paper_mission(default_run):
 
 def test_prediction_n40_is_no_worse_than_n0_under_the_same_switching(default_run):
     _, m40 = default_run
-    m0 = score(run_lockstep(load_scenario(PRED, [("controller.guidance.prediction_steps", 0)])))
+    m0 = score(run_lockstep(load_scenario(PRED, POLYLINE + [("controller.guidance.prediction_steps", 0)])))
     assert m0["prediction_steps"] == 0
     assert m40["max_overshoot_m"] <= m0["max_overshoot_m"]
 

@@ -153,6 +153,8 @@ class MissionProtocol:
         self._links.statustext(SEV_INFO, f"Mission received: {max(len(items) - 1, 0)} items")
         if skipped:
             self._links.statustext(SEV_WARNING, f"Items {skipped[:8]} unsupported: will be skipped"[:50])
+        for text in self._modes.track_warnings(items):   # turns the planned track cannot fit
+            self._links.statustext(SEV_WARNING, text)
 
     def on_count(self, link: Link, msg: Any) -> None:
         """MISSION_COUNT: start an upload (0 = clear), or refuse it."""

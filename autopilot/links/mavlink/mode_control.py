@@ -13,6 +13,7 @@ from autopilot.geo import valid_lat_lon
 from autopilot.links.mavlink.link import Handler, Link, LinkSet
 from autopilot.mavlink_wire import dialect as M
 from autopilot.mission import MissionItem
+from autopilot.modes.auto import upload_warnings
 from autopilot.modes.base import GUIDED, SEV_ERROR, SEV_INFO, SEV_WARNING
 from autopilot.modes.manager import ModeManager
 from autopilot.types import NavState
@@ -95,6 +96,10 @@ class ModeControl:
     # -- mission changes (the manager restarts or leaves AUTO) -----------------------------------
     def replace_mission(self, items: tuple[MissionItem, ...]) -> None:
         self.manager.replace_mission(items, self._now_nav())
+
+    def track_warnings(self, items: tuple[MissionItem, ...]) -> list[str]:
+        """Turns of the mission the planned track cannot fit (STATUSTEXTs for the upload)."""
+        return upload_warnings(self.manager.ctx, items, self._now_nav())
 
     def clear_mission(self) -> None:
         self.manager.clear_mission(self._now_nav())

@@ -1,0 +1,123 @@
+"""Track-control scoring on hand-made tracks with known answers, and a generated mission in lockstep."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot.configio import parse_sets
+from autopilot.control.path_controller import controller_config, planned_track
+from autopilot.types import Waypoint
+from hil.lockstep import TRACK_COLUMNS, RunResult, run_lockstep
+from hil.metrics import score
+from hil.missions import MissionSetParams, generate_mission, mission_overrides
+from hil.scenario import Scenario, load_scenario
+from hil.track_metrics import STARTUP_S, passing_indices, track_score
+
+ROOT = Path(__file__).resolve().parents[2]
+WPS = ((0.0, 0.0), (4000.0, 0.0), (4000.0, 5000.0))      # north, then a 90 deg turn to the east
+CFG = controller_config({})
+
+
+def run_along(offset_m=lambda s: 0.0, rudder_deg=None, speed=7.0):
+    """A RunResult whose ship sails the planned track, offset_m(s) to its right."""
+    track = planned_track(CFG, [Waypoint(n, e) for n, e in WPS])
+    s = np.arange(0.0, track.end_s_m + 300.0, speed * 1.0)
+    pts = [track.at(x) for x in s]
+    off = np.array([offset_m(x) for x in s])
+    north = np.array([p[0] for p in pts]) - off * np.sin([p[2] for p in pts])
+    east = np.array([p[1] for p in pts]) + off * np.cos([p[2] for p in pts])
+    n = len(s)
+    tr = {c: np.zeros(n) for c in TRACK_COLUMNS}
+    tr["t_s"] = np.arange(n) * 1.0
+    tr["north_m"], tr["east_m"] = north, east
+    tr["sog_mps"] = np.full(n, speed)
+    idx = np.array(passing_indices(WPS, north, east))
+    tr["active_index"] = np.where(np.arange(n) < idx[0], 1, 2).astype(float)
+    if rudder_deg is not None:
+        tr["rudder_deg"] = rudder_deg(n)
+    sc = Scenario(name="synthetic", vessel="x.yaml", waypoints=WPS)
+    return RunResult(sc, CFG, tr, 1.0, 2, True, 189.0, 0.0), track
+
+
+def test_sailing_the_planned_track_scores_zero_deviation_and_the_planned_corner_cut():
+    res, track = run_along()
+    m = track_score(res)
+    assert m["turn_dev_max_m"] == pytest.approx(0.0, abs=0.05)
+    assert m["straight_xte_rms_m"] == pytest.approx(0.0, abs=0.05)
+    assert m["polyline_overshoot_max_m"] == 0.0
+    assert m["waypoints_passed"] == 2 and m["passed_in_order"]
+    # the mission ends on the final waypoint's normal line: at the track's end_s, 7 m/s
+    assert m["mission_time_s"] == pytest.approx(math.ceil(track.end_s_m / 7.0), abs=1.0)
+    apex_n, apex_e, *_ = track.at(track.waypoint_s[1])
+    assert m["corner_cut_max_m"] == pytest.approx(math.hypot(apex_n - 4000.0, apex_e), abs=4.0)
+    assert m["corner_cut_max_m"] > 0.0                      # the planned turn is inside the corner
+    assert m["rudder_at_limit_fraction"] == 0.0
+
+
+def test_offset_on_straights_and_in_the_turn_are_scored_apart():
+    res, track = run_along()
+    (turn,) = track.turns
+    inside = lambda s: 12.0 if turn.start_s_m <= s <= turn.end_s_m else (3.0 if s > 1500.0 else 0.0)  # noqa
+    res, _ = run_along(inside)
+    m = track_score(res)
+    assert m["turn_dev_max_m"] == pytest.approx(12.0, abs=0.05)
+    # straights after the start-up: 3 m right of the track everywhere but the first 1500 m
+    t_startup_end = STARTUP_S * 7.0
+    assert t_startup_end < 1500.0
+    assert m["straight_xte_max_m"] == pytest.approx(3.0, abs=0.05)
+    assert 0.0 < m["straight_xte_rms_m"] < 3.0
+
+
+def test_rudder_at_its_limit_counts_the_mission_time_only():
+    def rudder(n):
+        r = np.zeros(n)
+        r[: n // 10] = 35.0
+        return r
+    res, track = run_along(rudder_deg=rudder)
+    m = track_score(res)
+    n_mission = int(math.ceil(track.end_s_m / 7.0)) + 1
+    assert m["rudder_at_limit_fraction"] == pytest.approx((len(res.track["t_s"]) // 10) / n_mission, rel=0.02)
+
+
+def test_overshoot_beyond_the_polyline_outside_the_turn():
+    # a ship that swings 25 m beyond the new (eastward) leg, i.e. north of it, after the corner
+    res, track = run_along()
+    tr = res.track
+    after = (tr["east_m"] > 500.0) & (tr["east_m"] < 2000.0)
+    tr["north_m"] = np.where(after, 4025.0, tr["north_m"])
+    m = track_score(res)
+    assert m["polyline_overshoot_max_m"] == pytest.approx(25.0, abs=0.01)
+
+
+def test_passing_lines_bisector_then_normal():
+    north = np.array([0.0, 3000.0, 3990.0, 4100.0, 4100.0, 4000.0, 4000.0])
+    east = np.array([0.0, 0.0, 0.0, 0.0, 200.0, 4999.0, 5001.0])
+    # the 90 deg corner's bisector runs north-east/south-west through (4000, 0)
+    assert passing_indices(WPS, north, east) == [3, 6]
+    assert passing_indices(WPS, north[:4], east[:4]) == [3, None]
+
+
+@pytest.fixture(scope="module")
+def short_mission_run():
+    # three legs of 3-4 km, turns of 40-100 deg (88 deg to port, then 66 to starboard)
+    params = MissionSetParams(count=1, seed=3, legs_min=3, legs_max=3, leg_min_m=3000.0,
+                              leg_max_m=4000.0, turn_min_deg=40.0, turn_max_deg=100.0)
+    m = generate_mission(params, 0)
+    res = run_lockstep(load_scenario(ROOT / "configs/scenarios/paper_prediction.yaml",
+                                     parse_sets(mission_overrides(m))))
+    return m, res
+
+
+def test_default_preset_sails_a_generated_mission_on_its_planned_track(short_mission_run):
+    m, res = short_mission_run
+    t = track_score(res)
+    assert abs(m.turns_deg[0]) >= 40.0 and abs(m.turns_deg[1]) >= 40.0
+    assert t["waypoints_passed"] == 3 and t["passed_in_order"]
+    assert t["planned_turns_not_fitted"] == 0
+    assert t["turn_dev_max_m"] < 15.0                      # the issue's p95 target
+    assert t["straight_xte_rms_m"] is not None and t["straight_xte_rms_m"] < 3.0
+    assert t["polyline_overshoot_max_m"] < 10.0
+    assert t["rudder_at_limit_fraction"] <= 0.02
+    # the same numbers come with metrics.json
+    assert score(res)["track"]["turn_dev_max_m"] == pytest.approx(t["turn_dev_max_m"])
