@@ -36,7 +36,7 @@ import numpy as np
 
 from autopilot.control.path_controller import PlannedTrack, planned_track
 from autopilot.types import Waypoint
-from hil.lockstep import RunResult
+from hil.track import RunResult
 
 LIMIT_MARGIN_DEG = 0.05
 # The generated missions (and the paper's) start the ship along its first leg without the

@@ -8,7 +8,8 @@ import pytest
 from autopilot.configio import parse_sets
 from autopilot.control.path_controller import controller_config, planned_track
 from autopilot.types import Waypoint
-from hil.lockstep import TRACK_COLUMNS, RunResult, run_lockstep
+from hil.lockstep import run_lockstep
+from hil.track import TRACK_COLUMNS, RunResult
 from hil.metrics import score
 from hil.missions import MissionSetParams, generate_mission, mission_overrides
 from hil.scenario import Scenario, load_scenario
