@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from hil.track import TRACK_COLUMNS, RunResult  # noqa: E402
+from hil.track_plots import draw_track_panels, report_figure  # noqa: E402
 
 
 def write_track_csv(result: RunResult, path: Path) -> None:
@@ -28,10 +29,11 @@ def write_metrics(metrics: dict[str, Any], path: Path) -> None:
 
 
 def plot_run(result: RunResult, metrics: dict[str, Any], path: Path) -> None:
-    """Six panels: path, cross-track error, heading vs psi_d, rudder, f vs f_hat, r vs r_hat."""
+    """Six panels: path (with the planned track), cross-track error, heading vs psi_d, rudder,
+    f vs f_hat, r vs r_hat; below them planned vs sailed at each turn."""
     tr = result.track
     t = tr["t_s"]
-    fig, ax = plt.subplots(3, 2, figsize=(13, 11))
+    fig, ax, turn_row = report_figure(result)       # + a row of turn zooms (hil/track_plots.py)
     wn = [w[0] for w in result.scenario.waypoints]
     we = [w[1] for w in result.scenario.waypoints]
     a = ax[0, 0]
@@ -41,7 +43,7 @@ def plot_run(result: RunResult, metrics: dict[str, Any], path: Path) -> None:
     a.legend(), a.set_title(f"{metrics['scenario']} ({metrics['preset']}: {metrics['guidance_law']}"
                            f" n={metrics['prediction_steps']}, {metrics['heading_law']} {metrics['observer']})")
     a = ax[0, 1]
-    a.plot(t, tr["y_e_m"], "b", lw=1)
+    a.plot(t, tr["y_e_m"], "b", lw=1, label="y_e to the active leg")
     a.set_xlabel("t [s]"), a.set_ylabel("cross-track y_e [m]")
     a.set_title(f"max overshoot {metrics['max_overshoot_m']:.1f} m, xte rms "
                 f"{(metrics['xte_rms_m'] or float('nan')):.1f} m")
@@ -63,6 +65,7 @@ def plot_run(result: RunResult, metrics: dict[str, Any], path: Path) -> None:
     a.plot(t, tr["r_hat_deg_s"], "r", lw=0.8, label="r_hat")
     a.set_xlabel("t [s]"), a.set_ylabel("r [deg/s]"), a.legend()
     a.set_title(f"TEER {metrics['teer']:.3g} deg/s")
+    draw_track_panels(fig, turn_row, result, ax[0, 0], ax[0, 1], metrics)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

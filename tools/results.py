@@ -1,10 +1,15 @@
 #!/usr/bin/env python3
-"""Reproduce docs/results.md: the paper's two experiments, side by side with baselines.
+"""Reproduce docs/results.md: the paper's experiments, the planned track, the mission set.
 
-    .venv/bin/python tools/results.py --out out/results        # about a minute on 2 cores
+    .venv/bin/python tools/results.py --out out/results              # the paper's missions
+    .venv/bin/python tools/results.py --out out/results --missions 50  # + mission set, RTL
 
-Writes out/results/results.md (the tables pasted into docs/results.md), compare plots and
-each run's metrics.json / track.csv / report.png.
+The paper's experiments run as the paper's method ran before the planned track (`POLYLINE`:
+the default preset on the polyline, as in docs/results.md) plus the planned-track rows. The
+mission set (tools/mission_set.py) runs the generated missions of hil.missions under two
+condition sets in four variants, and RTL from every leg of the paper's mission. Writes
+out/results/results.md (the tables pasted into docs/results.md), compare plots, each run's
+metrics.json / track.csv / report.png, and the mission-set tables and figures.
 """
 from __future__ import annotations
 
@@ -15,7 +20,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # hil, and tools.mission_set
 
 from hil.lockstep import run_lockstep  # noqa: E402
 from hil.metrics import score  # noqa: E402
@@ -24,6 +29,9 @@ from hil.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = [("controller.guidance.law", "ilos"), ("controller.heading.law", "pid")]
+# The default preset as it was before the planned track: the polyline, Q = 0.1, 30 s filter
+POLYLINE = [("controller.guidance.track", "polyline"), ("controller.guidance.weight_future", 0.1),
+            ("controller.guidance.sideslip_filter_s", 30.0)]
 PAPER_OBSERVER = [("controller.heading.observer_bandwidth_rad_s", None),
                   ("controller.heading.k1_per_s", 1.2), ("controller.heading.k2_per_s2", 0.48),
                   ("controller.heading.k3_per_s3", 0.64),
@@ -40,39 +48,56 @@ LESO_AT_PESO_GAINS = [("controller.heading.observer_bandwidth_rad_s", None),
                       ("controller.heading.k1_per_s", 1.2 * _C), ("controller.heading.k2_per_s2", 0.48 * _C),
                       ("controller.heading.k3_per_s3", 0.64 * _C), ("controller.heading.observer", "leso")]
 
+_PAPER_PREDICTION = [
+    ("default n=40", []),
+    ("default n=0", [("controller.guidance.prediction_steps", 0)]),
+    ("default literal n=40", [("controller.guidance.prediction_mode", "literal")]),
+    ("paper n=40", PAPER),
+    ("paper n=0", PAPER + [("controller.guidance.prediction_steps", 0)]),
+    ("paper literal n=40", PAPER + [("controller.guidance.prediction_mode", "literal")]),
+    ("ILOS+PID", BASELINE),
+    ("default, turn-sized wheel-over n=40", WHEEL_OVER),
+    ("default, turn-sized wheel-over n=0", WHEEL_OVER + [("controller.guidance.prediction_steps", 0)]),
+]
+_PAPER_OBSERVER = [
+    ("default LESO", []),
+    ("default PESO", [("controller.heading.observer", "peso")]),
+    ("default LESO w0=0.4", [("controller.heading.observer_bandwidth_rad_s", 0.4)]),
+    ("default PESO w0=0.4", [("controller.heading.observer_bandwidth_rad_s", 0.4),
+                             ("controller.heading.observer", "peso")]),
+    ("default PD, paper ESO, LESO", PAPER_OBSERVER + [("controller.heading.observer", "leso")]),
+    ("default PD, paper ESO, PESO", PAPER_OBSERVER + [("controller.heading.observer", "peso")]),
+    ("paper LESO", PAPER + [("controller.heading.observer", "leso")]),
+    ("paper PESO", PAPER),
+    ("ILOS+PID", BASELINE),
+    ("no noise: default LESO", NO_NOISE),
+    ("no noise: default PESO", NO_NOISE + [("controller.heading.observer", "peso")]),
+    ("no noise: default PD, paper ESO, LESO", NO_NOISE + PAPER_OBSERVER
+     + [("controller.heading.observer", "leso")]),
+    ("no noise: default PD, paper ESO, PESO", NO_NOISE + PAPER_OBSERVER
+     + [("controller.heading.observer", "peso")]),
+    ("default PD, LESO at PESO in-zone gains", LESO_AT_PESO_GAINS),
+    ("no noise: default PD, LESO at PESO in-zone gains", NO_NOISE + LESO_AT_PESO_GAINS),
+]
+
+
+def _paper_method(sets: list[tuple[str, Any]]) -> list[tuple[str, Any]]:
+    """The default preset's rows on the polyline as before the planned track; `paper` rows as is."""
+    return sets if sets[:1] == PAPER else POLYLINE + sets
+
+
+# the planned track on the paper's missions: the new default, n = 0, ILOS+PID on it
+PLANNED = [("planned default n=40", []), ("planned n=0", [("controller.guidance.prediction_steps", 0)]),
+           ("planned, held-rudder prediction", [("controller.guidance.prediction_rudder", "held")]),
+           ("planned ILOS+PID", BASELINE)]
 EXPERIMENTS: dict[str, list[tuple[str, list[tuple[str, Any]]]]] = {
-    "paper_prediction": [
-        ("default n=40", []),
-        ("default n=0", [("controller.guidance.prediction_steps", 0)]),
-        ("default literal n=40", [("controller.guidance.prediction_mode", "literal")]),
-        ("paper n=40", PAPER),
-        ("paper n=0", PAPER + [("controller.guidance.prediction_steps", 0)]),
-        ("paper literal n=40", PAPER + [("controller.guidance.prediction_mode", "literal")]),
-        ("ILOS+PID", BASELINE),
-        ("default, turn-sized wheel-over n=40", WHEEL_OVER),
-        ("default, turn-sized wheel-over n=0", WHEEL_OVER + [("controller.guidance.prediction_steps", 0)]),
-    ],
-    "paper_observer": [
-        ("default LESO", []),
-        ("default PESO", [("controller.heading.observer", "peso")]),
-        ("default LESO w0=0.4", [("controller.heading.observer_bandwidth_rad_s", 0.4)]),
-        ("default PESO w0=0.4", [("controller.heading.observer_bandwidth_rad_s", 0.4),
-                                 ("controller.heading.observer", "peso")]),
-        ("default PD, paper ESO, LESO", PAPER_OBSERVER + [("controller.heading.observer", "leso")]),
-        ("default PD, paper ESO, PESO", PAPER_OBSERVER + [("controller.heading.observer", "peso")]),
-        ("paper LESO", PAPER + [("controller.heading.observer", "leso")]),
-        ("paper PESO", PAPER),
-        ("ILOS+PID", BASELINE),
-        ("no noise: default LESO", NO_NOISE),
-        ("no noise: default PESO", NO_NOISE + [("controller.heading.observer", "peso")]),
-        ("no noise: default PD, paper ESO, LESO", NO_NOISE + PAPER_OBSERVER
-         + [("controller.heading.observer", "leso")]),
-        ("no noise: default PD, paper ESO, PESO", NO_NOISE + PAPER_OBSERVER
-         + [("controller.heading.observer", "peso")]),
-        ("default PD, LESO at PESO in-zone gains", LESO_AT_PESO_GAINS),
-        ("no noise: default PD, LESO at PESO in-zone gains", NO_NOISE + LESO_AT_PESO_GAINS),
-    ],
+    "paper_prediction": [(n, _paper_method(v)) for n, v in _PAPER_PREDICTION],
+    "paper_observer": [(n, _paper_method(v)) for n, v in _PAPER_OBSERVER],
 }
+PLANNED_ON = ("paper_prediction", "paper_observer")
+TRACK_COLUMNS = ("turn_dev_max_m", "straight_xte_rms_m", "straight_xte_max_m", "startup_dev_max_m",
+                 "polyline_overshoot_max_m", "rudder_at_limit_fraction", "mission_rudder_rms_deg",
+                 "waypoints_passed", "mission_time_s")
 COLUMNS = ("max_overshoot_m", "xte_rms_m", "xte_max_m", "rudder_saturated_fraction",
            "rudder_rms_deg", "teef", "teer", "waypoints_reached")
 PAIRS = [("default PESO", "default LESO"), ("default PESO w0=0.4", "default LESO w0=0.4"),
@@ -102,11 +127,32 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="out/results")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--missions", type=int, default=0,
+                    help="also run the mission set of this many generated missions (and RTL)")
+    ap.add_argument("--only-missions", action="store_true", help="skip the paper's missions")
     args = ap.parse_args()
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.only_missions:
+        text = paper_experiments(out, args.jobs)
+        (out / "results.md").write_text(text)
+        print(text)
+    if args.missions > 0:
+        from tools.mission_set import run_mission_set, run_rtl_set
+
+        text = run_mission_set(out / "missions", args.missions, args.jobs)
+        text += run_rtl_set(out / "rtl", args.jobs)
+        (out / "missions.md").write_text(text)
+        print(text)
+    return 0
+
+
+def paper_experiments(out: Path, jobs_n: int) -> str:
+    """The paper's two missions: its method's rows (as before) and the planned-track rows."""
     jobs = [(s, n, sets) for s, variants in EXPERIMENTS.items() for n, sets in variants]
+    jobs += [(s, n, sets) for s in PLANNED_ON for n, sets in PLANNED]
     results: dict[str, dict[str, tuple[Any, dict]]] = {s: {} for s in EXPERIMENTS}
-    with ProcessPoolExecutor(args.jobs) as ex:
+    with ProcessPoolExecutor(jobs_n) as ex:
         for scen, name, result, metrics in ex.map(_run, jobs):
             results[scen][name] = (result, metrics)
             slug = "".join(c if c.isalnum() or c in "-." else "_" for c in name)
@@ -121,6 +167,20 @@ def main() -> int:
             lines.append(f"| {name} | " + " | ".join(fmt(m[c]) for c in COLUMNS) + " |")
         lines.append("")
         plot_compare([(n, results[scen][n][0]) for n, _ in variants], out / f"{scen}_compare.png")
+    for scen in PLANNED_ON:
+        rows = [("default n=40 (polyline, before)", results[scen]["default n=40"][1])]
+        rows += [(n, results[scen][n][1]) for n, _ in PLANNED]
+        lines.append(f"### {scen}: planned track (hil/track_metrics.py)\n")
+        lines.append("| variant | " + " | ".join(TRACK_COLUMNS) + " | overshoot per turn | dev per turn |")
+        lines.append("|" + " --- |" * (len(TRACK_COLUMNS) + 3))
+        for name, m in rows:
+            t = m["track"]
+            per = ", ".join(fmt(x) for x in t["polyline_overshoot_per_turn"])
+            dev = ", ".join(fmt(x["dev_max_m"]) for x in t["turn_dev_per_turn"])
+            lines.append(f"| {name} | " + " | ".join(fmt(t[c]) for c in TRACK_COLUMNS) + f" | {per} | {dev} |")
+        lines.append("")
+        plot_compare([("polyline default", results[scen]["default n=40"][0])]
+                     + [(n, results[scen][n][0]) for n, _ in PLANNED], out / f"{scen}_planned_compare.png")
     lines.append("### PESO / LESO ratios on paper_observer (paper: TEEF 0.70, TEER 0.81)\n")
     lines.append("| pair | TEEF ratio | TEER ratio |")
     lines.append("| --- | --- | --- |")
@@ -131,13 +191,9 @@ def main() -> int:
             lines.append(f"| {a} / {b} | - ({which} diverged) | - |")
             continue
         lines.append(f"| {a} / {b} | {ma['teef'] / mb['teef']:.3f} | {ma['teer'] / mb['teer']:.3f} |")
-    text = "\n".join(lines) + "\n"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.md").write_text(text)
     (out / "results.json").write_text(json.dumps(
         {s: {n: m for n, (_, m) in v.items()} for s, v in results.items()}, indent=2, default=str))
-    print(text)
-    return 0
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

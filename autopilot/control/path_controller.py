@@ -199,8 +199,22 @@ class PathController:
 
     def _plan(self, start_heading_rad: float | None) -> None:
         assert self.path is not None
-        self.track = (plan_track(self.path.waypoints, turn_design(self.cfg), start_heading_rad)
-                      if self.planned else None)
+        self.track = (plan_track(self.path.waypoints, turn_design(self.cfg), start_heading_rad,
+                                 start_assist_sign=self._assist_sign()) if self.planned else None)
+
+    def _assist_sign(self) -> float:
+        """The way the observed steady disturbance turns the ship (+1 starboard, -1 port, 0).
+
+        From the heading observer's f_hat: the rudder that holds a course against it is
+        -f_hat / b0; more than 2 deg of it means the disturbance turns the ship the other way.
+        """
+        last = self._last_heading
+        if last is None:
+            return 0.0
+        hold_rad = -last.f_hat_rad_s2 / self.cfg.heading.b0_per_s2
+        if abs(hold_rad) < math.radians(2.0):
+            return 0.0
+        return -1.0 if hold_rad > 0.0 else 1.0
 
     def check_path(self, waypoints: Sequence[Waypoint]) -> tuple[TrackWarning, ...]:
         """The warnings set_path would give, without changing anything (mission upload)."""

@@ -24,7 +24,8 @@ Straight legs joined at every inner waypoint by a turn of autopilot.guidance.tur
   along the last leg (`runout_m`), so the ship holds that line while the mode decides.
 - **Start pose.** With `start_heading_rad`, the track begins with a turn from the present
   heading onto the straight line to the first waypoint (GUIDED, RTL, AUTO from a standing
-  start): a turn, then that line.
+  start): a turn, then that line; of the two ways round the shorter, or the way a steady
+  disturbance already turns the ship if that is at most 25 % longer.
 """
 from __future__ import annotations
 
@@ -172,48 +173,65 @@ def _overshoot_pieces(turn_rad: float, start: tuple[float, float, float], corner
     return [p for _, _, _, _, p in best.pieces]
 
 
+def _join_side(start: tuple[float, float], heading_rad: float, target: tuple[float, float],
+               radius: float, sgn: float, design: TurnDesign) -> tuple[list[Piece], float] | None:
+    """The turn to side sgn after which the straight leads to target: (pieces, total length)."""
+    c0, s0 = math.cos(heading_rad), math.sin(heading_rad)
+
+    def miss(alpha: float) -> tuple[float, float]:
+        """(target right of the end direction [m], target ahead of the end [m])."""
+        sh = turn_shape(sgn * alpha, radius, design)
+        en = start[0] + sh.end_n_m * c0 - sh.end_e_m * s0
+        ee = start[1] + sh.end_n_m * s0 + sh.end_e_m * c0
+        th = heading_rad + sgn * alpha
+        dn, de = target[0] - en, target[1] - ee
+        return -dn * math.sin(th) + de * math.cos(th), dn * math.cos(th) + de * math.sin(th)
+
+    prev_a = 1e-3
+    prev_c = miss(prev_a)[0]
+    for a in np.radians(np.arange(2.0, 359.0, 2.0)):
+        c, along = miss(float(a))
+        if (c > 0.0) != (prev_c > 0.0) and along > 0.0:
+            lo, hi, c_lo = prev_a, float(a), prev_c
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                if (miss(mid)[0] > 0.0) == (c_lo > 0.0):
+                    lo = mid
+                else:
+                    hi = mid
+            ahead = miss(hi)[1]
+            if ahead > 1.0:
+                shape = turn_shape(sgn * hi, radius, design)
+                return list(shape.pieces), shape.length_m + ahead
+        prev_a, prev_c = float(a), c
+    return None
+
+
 def _start_join(start: tuple[float, float], heading_rad: float, target: tuple[float, float],
-                design: TurnDesign) -> list[Piece] | None:
+                design: TurnDesign, assist_sign: float = 0.0) -> list[Piece] | None:
     """A turn from (start, heading) after which a straight line leads to target, or None.
 
-    Tries the turn towards the target first, at the design then the least radius, then the
-    other way round (a target inside the turning circle is reached the long way).
+    Of the turn to port and the turn to starboard (design radius; the least radius when
+    neither exists), the shorter way to the target; but the way the disturbance already
+    turns the ship (`assist_sign`, +1 starboard, -1 port, 0 unknown) when it is at most
+    25 % longer: a near reversal against a steady yaw moment would need more rudder.
     """
-    bearing = math.atan2(target[1] - start[1], target[0] - start[0])
-    first = 1.0 if wrap_pi(bearing - heading_rad) >= 0.0 else -1.0
-    c0, s0 = math.cos(heading_rad), math.sin(heading_rad)
     for radius in (design.design_radius_m, design.least_radius_m):
-        for sgn in (first, -first):
-            def miss(alpha: float) -> tuple[float, float]:
-                """(target right of the end direction [m], target ahead of the end [m])."""
-                sh = turn_shape(sgn * alpha, radius, design)
-                en = start[0] + sh.end_n_m * c0 - sh.end_e_m * s0
-                ee = start[1] + sh.end_n_m * s0 + sh.end_e_m * c0
-                th = heading_rad + sgn * alpha
-                dn, de = target[0] - en, target[1] - ee
-                return -dn * math.sin(th) + de * math.cos(th), dn * math.cos(th) + de * math.sin(th)
-
-            prev_a = 1e-3
-            prev_c = miss(prev_a)[0]
-            for a in np.radians(np.arange(2.0, 359.0, 2.0)):
-                c, along = miss(float(a))
-                if (c > 0.0) != (prev_c > 0.0) and along > 0.0:
-                    lo, hi, c_lo = prev_a, float(a), prev_c
-                    for _ in range(40):
-                        mid = 0.5 * (lo + hi)
-                        cm = miss(mid)[0]
-                        if (cm > 0.0) == (c_lo > 0.0):
-                            lo = mid
-                        else:
-                            hi = mid
-                    if miss(hi)[1] > 1.0:
-                        return list(turn_shape(sgn * hi, radius, design).pieces)
-                prev_a, prev_c = float(a), c
+        found = {sgn: _join_side(start, heading_rad, target, radius, sgn, design) for sgn in (1.0, -1.0)}
+        ways = {sgn: f for sgn, f in found.items() if f is not None}
+        if not ways:
+            continue
+        best = min(ways, key=lambda k: ways[k][1])
+        other = -best
+        if assist_sign and other == assist_sign and other in ways and ways[other][1] <= 1.25 * ways[best][1]:
+            best = other
+        return ways[best][0]
     return None
 
 
 def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
-               start_heading_rad: float | None = None, runout_m: float = RUNOUT_M) -> PlannedTrack:
+               start_heading_rad: float | None = None, runout_m: float = RUNOUT_M,
+               start_assist_sign: float = 0.0) -> PlannedTrack:
     """Plan the track through `waypoints` (the first is the start).
 
     Args:
@@ -222,6 +240,8 @@ def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
         design: the ship's turn design.
         start_heading_rad: present heading at the start, or None to start along the first leg.
         runout_m: straight track beyond the final waypoint along the last leg [m].
+        start_assist_sign: the way a steady disturbance turns the ship now (+1 starboard,
+            -1 port, 0 unknown), which the start turn prefers when it is not much longer.
     Returns:
         The sampled track with its turns, passing points and warnings.
     Raises:
@@ -238,7 +258,7 @@ def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
     turns: list[TurnInfo] = []
     warnings: list[TrackWarning] = []
     if start_heading_rad is not None and abs(wrap_pi(start_heading_rad - theta0)) > START_ALIGNED_RAD:
-        join = _start_join(pts[0], start_heading_rad, pts[1], design)
+        join = _start_join(pts[0], start_heading_rad, pts[1], design, start_assist_sign)
         if join is not None:
             chain.theta = start_heading_rad
             for p in join:

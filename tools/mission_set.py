@@ -1,0 +1,213 @@
+"""The mission-set evaluation of docs/results.md ("Mission set"), and RTL from every leg.
+
+Called by `tools/results.py --missions N`. Every generated mission of hil.missions (seed 1)
+runs in lockstep under each condition set and variant, in a process pool; each run is
+scored by hil.track_metrics; the tables give p50 / p95 / max per variant.
+"""
+from __future__ import annotations
+
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autopilot.configio import parse_sets
+from autopilot.control.path_controller import PathController, controller_config, planned_track
+from autopilot.control.presets import deep_merge
+from autopilot.types import Waypoint
+from hil.lockstep import run_lockstep
+from hil.metrics import score
+from hil.missions import MissionSetParams, generate_missions, mission_overrides
+from hil.report import write_run
+from hil.scenario import load_scenario
+from sim_bridge.scenario import build_simulator, sense
+
+ROOT = Path(__file__).resolve().parents[1]
+SEED = 1
+CONDITIONS = {"paper disturbances": "paper_prediction", "harder (current 1.5, wind 15)": "track_hard"}
+VARIANTS: dict[str, list[str]] = {
+    "new default": [],
+    "new default, n = 0": ["controller.guidance.prediction_steps=0"],
+    "polyline default (before)": ["controller.guidance.track=polyline",
+                                  "controller.guidance.weight_future=0.1",
+                                  "controller.guidance.sideslip_filter_s=30"],
+    "ILOS+PID on the planned track": ["controller.guidance.law=ilos", "controller.heading.law=pid"],
+}
+KEYS = ("turn_dev_max_m", "straight_xte_rms_m", "straight_xte_max_m", "polyline_overshoot_max_m",
+        "corner_cut_max_m", "rudder_at_limit_fraction", "mission_rudder_rms_deg", "mission_time_s")
+LIMIT_TARGET = 0.02                # rudder at its limit at most 2 % of the mission time
+
+
+def _scenario(cond: str) -> Path:
+    return ROOT / "configs" / "scenarios" / f"{CONDITIONS[cond]}.yaml"
+
+
+def _run(job: tuple[str, str, int, list[str], Path | None]) -> tuple[str, str, int, dict[str, Any]]:
+    cond, variant, k, sets, report_dir = job
+    res = run_lockstep(load_scenario(_scenario(cond), parse_sets(sets + VARIANTS[variant])))
+    m = score(res)
+    if report_dir is not None:
+        write_run(res, m, report_dir)
+    t = m["track"]
+    t["waypoints_total"] = len(res.scenario.waypoints) - 1
+    return cond, variant, k, t
+
+
+def distribution(values: list[float | None]) -> tuple[float, float, float] | None:
+    """(p50, p95, max) of the values that exist, None when none does."""
+    v = np.array([x for x in values if x is not None], dtype=float)
+    if not v.size:
+        return None
+    return float(np.percentile(v, 50)), float(np.percentile(v, 95)), float(v.max())
+
+
+def _fmt(x: float) -> str:
+    if x == 0.0:
+        return "0"
+    return f"{x:.3g}" if abs(x) < 10 else f"{x:.0f}"
+
+
+def run_mission_set(out: Path, count: int, jobs: int) -> str:
+    """Run the set, write per-run JSON, a table per condition set and a summary figure."""
+    missions = generate_missions(MissionSetParams(count=count, seed=SEED))
+    work = [(c, v, m.index, mission_overrides(m), out / CONDITIONS[c] / v.replace(" ", "_").replace(",", "")
+             / m.name if m.index == 0 else None)
+            for c in CONDITIONS for v in VARIANTS for m in missions]
+    rows: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    with ProcessPoolExecutor(jobs) as ex:
+        for cond, variant, k, t in ex.map(_run, work, chunksize=1):
+            rows.setdefault((cond, variant), []).append({"mission": k, **t})
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "runs.json").write_text(json.dumps({f"{c} | {v}": r for (c, v), r in rows.items()},
+                                              indent=1, default=str))
+    lines = [f"## Mission set: {count} generated missions (hil.missions, seed {SEED})\n",
+             "Each cell: p50 / p95 / max over the missions (metrics of hil/track_metrics.py).\n"]
+    for cond in CONDITIONS:
+        lines.append(f"### {cond} (configs/scenarios/{CONDITIONS[cond]}.yaml)\n")
+        lines.append("| variant | in order | rudder at limit <= 2 % | turns not fitted | "
+                     + " | ".join(KEYS) + " |")
+        lines.append("|" + " --- |" * (len(KEYS) + 4))
+        for variant in VARIANTS:
+            r = rows[(cond, variant)]
+            in_order = sum(bool(x["passed_in_order"]) for x in r)
+            limit_ok = sum((x["rudder_at_limit_fraction"] or 0.0) <= LIMIT_TARGET for x in r)
+            unfitted = sum(x["planned_turns_not_fitted"] for x in r)
+            cells = []
+            for key in KEYS:
+                d = distribution([x[key] for x in r])
+                cells.append("-" if d is None else " / ".join(_fmt(y) for y in d))
+            lines.append(f"| {variant} | {in_order}/{len(r)} | {limit_ok}/{len(r)} | {unfitted} | "
+                         + " | ".join(cells) + " |")
+        lines.append("")
+    plot_summary(rows, out / "summary.png")
+    return "\n".join(lines) + "\n"
+
+
+def plot_summary(rows: dict[tuple[str, str], list[dict[str, Any]]], path: Path) -> None:
+    """Box plots per metric: the variants side by side, one row per condition set."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = ("turn_dev_max_m", "straight_xte_rms_m", "polyline_overshoot_max_m",
+             "rudder_at_limit_fraction", "mission_time_s")
+    fig, ax = plt.subplots(len(CONDITIONS), len(shown), figsize=(4 * len(shown), 4.5 * len(CONDITIONS)),
+                           squeeze=False)
+    names = list(VARIANTS)
+    for i, cond in enumerate(CONDITIONS):
+        for j, key in enumerate(shown):
+            data = [[x[key] for x in rows[(cond, v)] if x[key] is not None] for v in names]
+            a = ax[i, j]
+            a.boxplot(data, whis=(5, 95))
+            a.set_xticks(range(1, len(names) + 1), [n.replace(" ", "\n", 2) for n in names], fontsize=6)
+            a.set_title(f"{key}\n{cond}", fontsize=8)
+            if key in ("turn_dev_max_m", "polyline_overshoot_max_m", "straight_xte_rms_m"):
+                a.set_yscale("symlog", linthresh=10.0)
+            a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+# -- RTL from every leg of the paper's mission ----------------------------------------------------
+def run_rtl(job: tuple[int, list[str]]) -> dict[str, Any]:
+    """Sail the paper mission (lockstep) to the middle of leg `leg`, then RTL to its start.
+
+    RTL as autopilot.modes.goto does it: the path [present position, home] with the present
+    heading as the planned track's start; until within 50 m of home or past it.
+    """
+    leg, extra = job
+    sc = load_scenario(_scenario("paper disturbances"), parse_sets(extra))
+    cfg = controller_config(deep_merge(sc.controller, {}))
+    rng = np.random.default_rng(sc.seed)
+    sim = build_simulator(sc, rng)
+    ctl = PathController(cfg)
+    wps = [Waypoint(n, e) for n, e in sc.waypoints]
+    ctl.set_path(wps)
+    mission = planned_track(cfg, wps)
+    s0 = mission.waypoint_s[leg - 1]
+    s1 = min(mission.waypoint_s[leg], s0 + 6000.0)
+    switch_s = 0.5 * (s0 + s1)
+    home = sc.waypoints[0]
+    dt = sc.controller_period_s
+    steps = int(round(dt / sc.plant_step_s))
+    nav = sense(sim, 0.0, sc.sensors, rng)
+    ctl.reset(nav, sim.rudder_angle_rad)
+    s = 0.0
+    rtl_track = None
+    rud, dev, t = [], [], 0.0
+    t_rtl = None
+    while t < sc.duration_s + 4000.0:
+        nav = sense(sim, t, sc.sensors, rng)
+        if rtl_track is None:
+            s = mission.locate(nav.north_m, nav.east_m, s).s_m
+            if s >= switch_s:
+                path = [Waypoint(nav.north_m, nav.east_m), Waypoint(home[0], home[1], 50.0)]
+                ctl.set_path(path, start_heading_rad=nav.heading_rad)
+                ctl.reset(nav, sim.rudder_angle_rad)
+                # scored against the go-to track the controller planned (a polyline variant:
+                # against the one the planned default plans from here)
+                rtl_track = ctl.track or planned_track(cfg, path, nav.heading_rad)
+                s, t_rtl = 0.0, t
+        out = ctl.update(nav, sim.rudder_angle_rad, dt)
+        if rtl_track is not None:
+            rud.append(math.degrees(sim.rudder_angle_rad))
+            p = rtl_track.locate(nav.north_m, nav.east_m, s)
+            s = p.s_m
+            dev.append(p.cross_m)
+            if out.finished or math.hypot(nav.north_m - home[0], nav.east_m - home[1]) <= 50.0:
+                break
+        for _ in range(steps):
+            sim.step(out.rudder_cmd_rad)
+        t = sim.t_s
+    r = np.abs(rud)
+    arrived = t_rtl is not None and (ctl.finished or math.hypot(nav.north_m - home[0], nav.east_m - home[1]) <= 50.0)
+    return {"leg": leg, "arrived": bool(arrived), "rtl_time_s": None if t_rtl is None else t - t_rtl,
+            "rudder_at_limit_fraction": float(np.mean(r >= cfg.rudder.angle_max_deg - 0.05)) if r.size else None,
+            "rudder_rms_deg": float(np.sqrt(np.mean(r ** 2))) if r.size else None,
+            "dev_max_m": float(np.max(np.abs(dev))) if dev else None,
+            "warnings": [w.text() for w in (rtl_track.warnings if rtl_track is not None else ())]}
+
+
+def run_rtl_set(out: Path, jobs: int) -> str:
+    """RTL from the middle of each of the paper mission's five legs: new default and polyline."""
+    variants = {"new default": [], "polyline default (before)": VARIANTS["polyline default (before)"]}
+    work = [(leg, v) for v in variants.values() for leg in range(1, 6)]
+    with ProcessPoolExecutor(jobs) as ex:
+        res = list(ex.map(run_rtl, work))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "rtl.json").write_text(json.dumps(res, indent=1))
+    lines = ["## RTL from the middle of every leg of the paper's mission (paper disturbances)\n",
+             "| variant | leg | home reached | RTL time [s] | rudder at limit | rudder rms [deg] "
+             "| max deviation from the go-to track [m] |", "|" + " --- |" * 7]
+    for i, name in enumerate(variants):
+        for r in res[5 * i: 5 * i + 5]:
+            lines.append(f"| {name} | {r['leg']} | {'yes' if r['arrived'] else 'no'} | "
+                         f"{_fmt(r['rtl_time_s'] or 0.0)} | {_fmt(r['rudder_at_limit_fraction'] or 0.0)} | "
+                         f"{_fmt(r['rudder_rms_deg'] or 0.0)} | "
+                         f"{'-' if r['dev_max_m'] is None else _fmt(r['dev_max_m'])} |")
+    return "\n".join(lines) + "\n"
