@@ -111,3 +111,61 @@ def test_reconfigure_keeps_path_and_leg(track):
     assert ctl.active_index == 2
     ctl.reconfigure(controller_config({"heading": {"kp_per_s2": 0.004}}), nav, 0.0)
     assert ctl.active_index == 2 and ctl.cfg.heading.kp_per_s2 == 0.004
+
+
+def run_turn(ctl, rate_deg_s, duration_s, dt=0.1, ff=True):
+    """Heading demand ramping at a steady turn rate on the Nomoto plant; returns the
+    heading lag behind psi_d [deg] and the rudder [deg] at the end."""
+    psi = r = delta = 0.0
+    rate = math.radians(rate_deg_s)
+    ctl.reset(0.0, 0.0, 0.0)
+    for k in range(int(duration_s / dt)):
+        psi_d = rate * k * dt
+        out = ctl.update(psi_d, psi, delta, dt, r, rate if ff else 0.0, 0.0)
+        delta = rate_limited_step(delta, out.rudder_cmd_rad, LIM.angle_max_rad, LIM.rate_max_rad_s, dt)
+        for _ in range(5):
+            r += dt / 5 * (-r / T_S + K_PER_S / T_S * delta)
+            psi += dt / 5 * r
+    return math.degrees(rate * duration_s - psi), math.degrees(delta)
+
+
+@pytest.mark.parametrize("law", ["adrc", "pid"])
+def test_turn_feed_forward_removes_the_lag_of_a_steady_turn(law):
+    """psi_d ramping at 0.3 deg/s: the design model's rudder (T r' + r)/K = r/K is fed
+    forward, so the heading follows with (almost) no lag; without it the loop lags."""
+    p = tuned_params(pid_kp=9.42 * 0.04 / 0.048, pid_ki_per_s=0.0, pid_kd_s=248.0, law=law,
+                     psi_d_rate_filter_s=10.0)
+    ctl = (AdrcHeadingController if law == "adrc" else PidHeadingController)(p, LIM, 0.1)
+    lag_ff, rudder_ff = run_turn(ctl, 0.3, 600.0)
+    assert rudder_ff == pytest.approx(math.degrees(math.radians(0.3) / K_PER_S), rel=0.05)
+    assert abs(lag_ff) < 0.2
+    off = (AdrcHeadingController if law == "adrc" else PidHeadingController)(
+        HeadingParams(**{**p.__dict__, "turn_feedforward": False}), LIM, 0.1)
+    lag, _ = run_turn(off, 0.3, 600.0, ff=False)
+    assert abs(lag) > 2.0 * abs(lag_ff) + 0.1
+
+
+def test_turn_acceleration_feed_forward_is_t_over_k():
+    """On the design model with e = 0 and r_hat = r_d, the demand is (T r_d' + r_d) / K."""
+    p = tuned_params(command_filter_s=0.0, use_psi_d_rate=False)
+    ctl = AdrcHeadingController(p, ServoLimits(45.0, 100.0), 0.1)
+    r_d, acc = 0.005, 2e-5
+    ctl.reset(0.0, r_d, r_d / K_PER_S)            # observer seeded in the steady turn: f_hat = 0
+    out = ctl.update(0.0, 0.0, r_d / K_PER_S, 0.1, None, r_d, acc)
+    assert math.degrees(out.rudder_cmd_rad) == pytest.approx(
+        math.degrees((T_S * acc + r_d) / K_PER_S), rel=0.02)
+
+
+def test_command_filter_does_not_wind_up_beyond_the_stop():
+    """A demand far past the stop for a minute, then reversed: the command leaves the stop
+    at once (the filter state is kept at the limit), rate-limited only."""
+    ctl = AdrcHeadingController(tuned_params(command_filter_s=2.0), LIM, 0.1)
+    ctl.reset(0.0, 0.0, 0.0)
+    delta = 0.0
+    for _ in range(600):                          # heading error of -60 deg: full starboard demand
+        out = ctl.update(math.radians(60.0), 0.0, delta, 0.1)
+        delta = out.rudder_cmd_rad
+    assert math.degrees(delta) == pytest.approx(35.0)
+    assert ctl._shaper.filtered_rad <= LIM.angle_max_rad + 1e-12
+    out = ctl.update(math.radians(-60.0), 0.0, delta, 0.1)   # full port demand now
+    assert math.degrees(out.rudder_cmd_rad) < 35.0 - 0.4     # moving after one step (0.5 deg at 5 deg/s)
