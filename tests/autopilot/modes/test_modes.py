@@ -234,3 +234,30 @@ def test_drain_events_hands_out_each_event_once(vehicle):
     ctx.reached(2)
     assert mgr.drain_events() == [("text", (4, "one")), ("reached", 2)]
     assert mgr.drain_events() == []
+
+
+def test_rtl_plans_a_turn_from_the_present_heading_onto_the_line_home(vehicle):
+    mgr, ctx, _, ctl = vehicle
+    assert mgr.arm(nav_at(3000, 0))[0]
+    assert mgr.set_mode(RTL, nav_at(3000, 0, heading_rad=math.radians(90.0)))[0]   # heading east
+    track = ctl.track
+    assert track is not None and track.turns[0].index == 0          # the start turn
+    assert math.degrees(track.at(0.0)[2]) == pytest.approx(90.0)
+    n, e, th, *_ = track.at(track.turns[0].end_s_m)
+    assert th == pytest.approx(math.atan2(-e, -n), abs=1e-4)          # then the line home
+
+
+def test_a_turn_that_cannot_fit_is_said_at_upload_and_at_auto_entry(vehicle):
+    from autopilot.modes.auto import upload_warnings
+
+    mgr, ctx, mission, _ = vehicle
+    # 1 km north, then back 150 deg on a 1 km leg: no turn the ship can sail fits
+    back = math.radians(150.0)
+    items = (item_at(0, 0), item_at(1000, 0), item_at(2000, 0),
+             item_at(2000 + 1000 * math.cos(back), 1000 * math.sin(back)))
+    texts = upload_warnings(ctx, items, nav_at(0, 0))
+    assert len(texts) == 1 and texts[0].startswith("WP2 turn") and len(texts[0]) <= 50
+    mission.replace(items)
+    assert mgr.arm(nav_at(0, 0))[0]
+    assert mgr.set_mode(AUTO, nav_at(0, 0))[0]
+    assert texts[0] in [p[1] for p in events(ctx, "text")]
