@@ -58,9 +58,10 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec("GUID_W_FUT", "controller.guidance.weight_future", doc="Eq.11 Q"),
     ParamSpec("GUID_PRED_N", "controller.guidance.prediction_steps", is_int=True, doc="Eq.8 n"),
     ParamSpec("GUID_PRED_DT", "controller.guidance.prediction_step_s", doc="Eq.8 T1 [s]"),
-    ParamSpec("WP_RADIUS", "controller.guidance.acceptance_radius_m", doc="acceptance circle [m]"),
+    ParamSpec("WP_RADIUS", "controller.guidance.acceptance_radius_m", doc="acceptance circle [m] (polyline)"),
+    # the radius of a turn in both guidance tracks (docs/controller.md, "Planned track")
     ParamSpec("WP_TURN_RADIUS", "controller.guidance.wheel_over_turn_radius_m",
-              doc="wheel-over sized by turn: R tan(turn/2) [m], 0 = fixed circle"),
+              doc="turn radius [m]: planned arcs (0 = design rule); polyline: wheel-over R tan(turn/2)"),
     ParamSpec("GUID_BETA_TC", "controller.guidance.sideslip_filter_s", doc="sideslip filter [s]"),
     ParamSpec("GUID_USE_BETA", "controller.guidance.use_sideslip", is_int=True, doc="0/1"),
     ParamSpec("ILOS_LOOKAHD", "controller.guidance.ilos_lookahead_m", doc="ILOS Delta [m]"),

@@ -211,3 +211,35 @@ def run_rtl_set(out: Path, jobs: int) -> str:
                          f"{_fmt(r['rudder_rms_deg'] or 0.0)} | "
                          f"{'-' if r['dev_max_m'] is None else _fmt(r['dev_max_m'])} |")
     return "\n".join(lines) + "\n"
+
+
+# -- the rudder a straight course needs, per heading ------------------------------------------------
+def _straight(job: tuple[str, float]) -> tuple[str, float, float, float, float]:
+    cond, heading_deg = job
+    h = math.radians(heading_deg)
+    sets = [f"waypoints=[[0.0,0.0],[{20000.0 * math.cos(h)!r},{20000.0 * math.sin(h)!r}]]",
+            "initial.north_m=0.0", "initial.east_m=0.0", f"initial.heading_deg={heading_deg!r}",
+            "duration_s=1500.0"]
+    res = run_lockstep(load_scenario(_scenario(cond), parse_sets(sets)))
+    r = res.track["rudder_deg"][res.track["t_s"] > 400.0]
+    return cond, heading_deg, float(r.mean()), float(np.percentile(r, 5)), float(np.percentile(r, 95))
+
+
+def run_heading_sweep(jobs: int) -> str:
+    """Mean and 5-95 % rudder holding a straight line, every 30 deg of heading (t > 400 s).
+
+    The steady part is the rudder budget the disturbances leave for the turns
+    (docs/controller.md, "Planned track").
+    """
+    work = [(c, float(h)) for c in CONDITIONS for h in range(0, 360, 30)]
+    with ProcessPoolExecutor(jobs) as ex:
+        res = list(ex.map(_straight, work))
+    lines = ["## Rudder on a straight line, new default, by heading (t > 400 s of 1500 s)\n",
+             "| heading [deg] | " + " | ".join(f"{c}: mean (5-95 %) [deg]" for c in CONDITIONS) + " |",
+             "|" + " --- |" * (len(CONDITIONS) + 1)]
+    by = {(c, h): (m, lo, hi) for c, h, m, lo, hi in res}
+    for h in range(0, 360, 30):
+        cells = [f"{by[(c, float(h))][0]:.1f} ({by[(c, float(h))][1]:.1f} .. {by[(c, float(h))][2]:.1f})"
+                 for c in CONDITIONS]
+        lines.append(f"| {h} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -3,6 +3,7 @@
 
     .venv/bin/python tools/results.py --out out/results              # the paper's missions
     .venv/bin/python tools/results.py --out out/results --missions 50  # + mission set, RTL
+    .venv/bin/python tools/results.py --out out/results --only-missions --sweep   # rudder by heading
 
 The paper's experiments run as the paper's method ran before the planned track (`POLYLINE`:
 the default preset on the polyline, as in docs/results.md) plus the planned-track rows. The
@@ -130,6 +131,8 @@ def main() -> int:
     ap.add_argument("--missions", type=int, default=0,
                     help="also run the mission set of this many generated missions (and RTL)")
     ap.add_argument("--only-missions", action="store_true", help="skip the paper's missions")
+    ap.add_argument("--sweep", action="store_true",
+                    help="also the rudder a straight line needs by heading (both condition sets)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -143,6 +146,12 @@ def main() -> int:
         text = run_mission_set(out / "missions", args.missions, args.jobs)
         text += run_rtl_set(out / "rtl", args.jobs)
         (out / "missions.md").write_text(text)
+        print(text)
+    if args.sweep:
+        from tools.mission_set import run_heading_sweep
+
+        text = run_heading_sweep(args.jobs)
+        (out / "sweep.md").write_text(text)
         print(text)
     return 0
 
