@@ -237,8 +237,12 @@ class PathController:
         g = self.cfg.guidance
         while not self.finished:
             if self.track is not None:
-                # planned track: passed where the track comes nearest to the waypoint
-                if self._s_m < self.track.waypoint_s[self.active_index]:
+                # planned track: passed where the track comes nearest to the waypoint, or
+                # inside the waypoint's own acceptance circle (a mission item's param2)
+                wp = self.path.waypoints[self.active_index]
+                inside = bool(wp.acceptance_m) and math.hypot(
+                    nav.north_m - wp.north_m, nav.east_m - wp.east_m) <= wp.acceptance_m
+                if self._s_m < self.track.waypoint_s[self.active_index] and not inside:
                     break
             elif not passed_waypoint(self.path.leg_to(self.active_index), nav.north_m, nav.east_m,
                                      g.switching, self.path.radius(self.active_index)):

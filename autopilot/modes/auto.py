@@ -48,6 +48,12 @@ class Segment:
 MIN_LEG_M = 1.0     # shorter legs are degenerate for the guidance (Path refuses them)
 
 
+def _inside(wp: Waypoint, nav: NavState) -> bool:
+    """The boat is on wp (< MIN_LEG_M) or inside its own acceptance circle."""
+    d = math.hypot(wp.north_m - nav.north_m, wp.east_m - nav.east_m)
+    return d < MIN_LEG_M or (wp.acceptance_m is not None and d <= wp.acceptance_m)
+
+
 def build_segment(items: tuple[MissionItem, ...], start_seq: int, frame: LocalFrame,
                   home_local: tuple[float, float] | None) -> Segment:
     """Cut the mission into the segment that starts at start_seq (see module doc)."""
@@ -128,9 +134,11 @@ class Auto(Mode):
             return False
         for seq in seg.skipped:
             ctx.text(SEV_WARNING, f"Skipping unsupported mission item {seq}")
-        # the boat may sit on the first waypoint (e.g. resumed after a restart there)
-        while seg.waypoints and math.hypot(seg.waypoints[0].north_m - nav.north_m,
-                                           seg.waypoints[0].east_m - nav.east_m) < MIN_LEG_M:
+        # the boat may sit on the first waypoint (e.g. resumed after a restart there), or
+        # inside its own acceptance circle: reached now; the path then starts at it
+        start: Waypoint | None = None
+        while seg.waypoints and _inside(seg.waypoints[0], nav):
+            start = seg.waypoints[0]
             seq, merged, _do = seg.pop_front()
             for s in [seq] + merged:
                 ctx.reached(s)
@@ -141,9 +149,14 @@ class Auto(Mode):
             self.refusal = "AUTO: mission already complete"
             return False
         self._seg = seg
-        path = [Waypoint(nav.north_m, nav.east_m)] + seg.waypoints
-        # a planned track starts with a turn from the present heading onto the first leg
-        warnings = ctx.controller.set_path(path, active_index=1, start_heading_rad=nav.heading_rad)
+        if start is None or math.hypot(start.north_m - seg.waypoints[0].north_m,
+                                       start.east_m - seg.waypoints[0].east_m) < MIN_LEG_M:
+            start = Waypoint(nav.north_m, nav.east_m)
+            heading = nav.heading_rad    # a planned track turns from it onto the first leg
+        else:
+            heading = None               # the first leg runs from the waypoint reached
+        path = [Waypoint(start.north_m, start.east_m)] + seg.waypoints
+        warnings = ctx.controller.set_path(path, active_index=1, start_heading_rad=heading)
         for text in warning_texts(warnings or (), seg.seqs, 1):
             ctx.text(SEV_WARNING, text)
         ctx.controller.reset(nav, ctx.rudder_applied_rad)
