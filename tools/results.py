@@ -177,7 +177,8 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
         lines.append("")
         plot_compare([(n, results[scen][n][0]) for n, _ in variants], out / f"{scen}_compare.png")
     for scen in PLANNED_ON:
-        rows = [("default n=40 (polyline, before)", results[scen]["default n=40"][1])]
+        before = EXPERIMENTS[scen][0][0]          # the default preset's first row: polyline
+        rows = [(f"{before} (polyline, before)", results[scen][before][1])]
         rows += [(n, results[scen][n][1]) for n, _ in PLANNED]
         lines.append(f"### {scen}: planned track (hil/track_metrics.py)\n")
         lines.append("| variant | " + " | ".join(TRACK_COLUMNS) + " | overshoot per turn | dev per turn |")
@@ -188,7 +189,7 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
             dev = ", ".join(fmt(x["dev_max_m"]) for x in t["turn_dev_per_turn"])
             lines.append(f"| {name} | " + " | ".join(fmt(t[c]) for c in TRACK_COLUMNS) + f" | {per} | {dev} |")
         lines.append("")
-        plot_compare([("polyline default", results[scen]["default n=40"][0])]
+        plot_compare([("polyline default", results[scen][before][0])]
                      + [(n, results[scen][n][0]) for n, _ in PLANNED], out / f"{scen}_planned_compare.png")
     lines.append("### PESO / LESO ratios on paper_observer (paper: TEEF 0.70, TEER 0.81)\n")
     lines.append("| pair | TEEF ratio | TEER ratio |")
