@@ -36,7 +36,7 @@ from typing import Sequence
 import numpy as np
 
 from autopilot.guidance.track import PlannedTrack, TrackWarning, TurnInfo
-from autopilot.guidance.turns import MIN_TURN_RAD, Piece, TurnDesign, piece_offsets, turn_shape
+from autopilot.guidance.turns import MIN_TURN_RAD, Piece, TurnDesign, piece_end, piece_offsets, turn_shape
 from autopilot.types import Waypoint
 from autopilot.units import wrap_pi
 
@@ -61,9 +61,9 @@ class _Chain:
         if piece.length_m <= 1e-9:
             return
         self.pieces.append((self.s, self.n, self.e, self.theta, piece))
-        dn, de = piece_offsets(piece, np.array([piece.length_m]), self.theta)
-        self.n += float(dn[0])
-        self.e += float(de[0])
+        dn, de = piece_end(piece, self.theta)
+        self.n += dn
+        self.e += de
         self.theta += piece.turn_rad
         self.s += piece.length_m
 
@@ -160,7 +160,7 @@ def _overshoot_pieces(turn_rad: float, start: tuple[float, float, float], corner
             candidates.append(build(float(phi), gap / math.sin(float(phi))))
         else:
             lo, hi = prev, float(phi)     # the S-curve without straight: outside(phi) = 0
-            for _ in range(50):
+            for _ in range(36):
                 mid = 0.5 * (lo + hi)
                 lo, hi = (mid, hi) if outside(build(mid, 0.0)) * side > 0.0 else (lo, mid)
             candidates.append(build(hi, 0.0))

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -170,14 +171,28 @@ def piece_offsets(piece: Piece, sigmas: np.ndarray, theta0_rad: float) -> tuple[
     return np.interp(sigmas, grid, cn), np.interp(sigmas, grid, ce)
 
 
+@lru_cache(maxsize=4096)
+def _end_local(piece: Piece) -> tuple[float, float]:
+    """The piece's end relative to its start for a start direction 0 (north) [m]."""
+    dn, de = piece_offsets(piece, np.array([piece.length_m]), 0.0)
+    return float(dn[0]), float(de[0])
+
+
+def piece_end(piece: Piece, theta0_rad: float) -> tuple[float, float]:
+    """The piece's end relative to its start for a start direction theta0 [m] (cached)."""
+    x, y = _end_local(piece)
+    c, s = math.cos(theta0_rad), math.sin(theta0_rad)
+    return x * c - y * s, x * s + y * c
+
+
 def pieces_end(pieces: list[Piece], theta0_rad: float) -> tuple[float, float, float]:
     """End of a chain of pieces from (0, 0) with start direction theta0: (n, e, theta)."""
     n = e = 0.0
     th = theta0_rad
     for p in pieces:
-        dn, de = piece_offsets(p, np.array([p.length_m]), th)
-        n += float(dn[0])
-        e += float(de[0])
+        dn, de = piece_end(p, th)
+        n += dn
+        e += de
         th += p.turn_rad
     return n, e, th
 
