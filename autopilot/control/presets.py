@@ -66,13 +66,13 @@ DEFAULT: dict[str, Any] = {
         # wind: 15 s (the polyline variant used 30 s, see guidance.track below)
         "sideslip_filter_s": 15.0,
         # Turns (docs/controller.md, "Planned track"): on the paper's disturbances the wave
-        # drift moment alone takes 7-13 deg of starboard rudder on straights (up to 21), so
-        # the turns ask at most 12 deg (16 at the least radius): design radius 1432 m
-        # (6 deg on the arc), least 859 m (10 deg).
+        # drift moment alone takes 7-13 deg of starboard rudder on straights (up to 20), so
+        # the turns ask at most 12 deg: design radius 1432 m (6 deg on the arc), least
+        # 1074 m (8 deg; 10 deg / 16 deg peak ran starboard turns into the stop).
         "turn_arc_rudder_deg": 6.0,
         "turn_peak_rudder_deg": 12.0,
-        "turn_least_arc_rudder_deg": 10.0,
-        "turn_least_peak_rudder_deg": 16.0,
+        "turn_least_arc_rudder_deg": 8.0,
+        "turn_least_peak_rudder_deg": 12.0,
         # ILOS baseline (guidance.law: ilos), tuned by the scan in docs/results.md
         "ilos_lookahead_m": 600.0,
         "ilos_integral_gain": 2.5,
