@@ -12,7 +12,8 @@ schedules, CAN), which peers judge in real time.
 
 The loop's parts live in autopilot/tasks.py: a Scheduler runs the rate table below, each
 task on its own clock, and sleeps on the wall clock; ControlTask is the control step with
-its fault handling (gap re-seed, fault -> HOLD, non-finite demand -> amidships, counted).
+its fault handling (gap re-seed, fault -> HOLD, non-finite demand -> amidships, counted)
+and its one hook for the failsafes (autopilot/failsafe.py: nav, servo, GCS, overrun).
 
 Shutdown on SIGINT/SIGTERM: rudder amidships first (sent on the bus), then close links.
 """
@@ -33,6 +34,7 @@ from autopilot.clock import Clock, MonotonicClock, SimFollowerClock
 from autopilot.config import AutopilotConfig, config_from_mapping
 from autopilot.configio import ConfigError, load_yaml, parse_sets, replace_dotted
 from autopilot.control.path_controller import PathController
+from autopilot.failsafe import Failsafes, FaultSource
 from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
 from autopilot.links.mavlink_nav import MavlinkNavSource
@@ -45,7 +47,7 @@ from autopilot.modes.base import SEV_INFO, Mode, ModeContext
 from autopilot.modes.goto import Guided, Rtl
 from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
-from autopilot.params import ParamStore
+from autopilot.params import ParamStore, param_table
 from autopilot.tasks import ControlTask, NavInput, RudderOutput, RudderView, Scheduler, Task
 
 log = logging.getLogger(__name__)
@@ -90,6 +92,7 @@ class ControlPart:
     manager: ModeManager
     rudder: RudderView
     task: ControlTask
+    failsafes: Failsafes
 
 
 def build_control(cfg: AutopilotConfig, mission: MissionStore, nav: NavInput, servo: RudderOutput,
@@ -98,7 +101,8 @@ def build_control(cfg: AutopilotConfig, mission: MissionStore, nav: NavInput, se
 
     Args:
         cfg: the configuration. mission: the mission store. nav: the nav source.
-        servo: the rudder link. clock: the control clock.
+        servo: the rudder link (its `faults`, when it has them, feed the servo failsafe).
+        clock: the control clock.
     Raises:
         ConfigError: the controller refuses the configuration.
     """
@@ -106,8 +110,11 @@ def build_control(cfg: AutopilotConfig, mission: MissionStore, nav: NavInput, se
     ctx = ModeContext(controller, mission, cfg.modes)
     manager = ModeManager(ctx, mode_table(ctx))
     rudder = RudderView(angle_max_rad=cfg.controller.rudder.angle_max_rad)
-    task = ControlTask(clock, nav, manager, rudder, servo, period_s=cfg.controller.sample_s)
-    return ControlPart(controller, ctx, manager, rudder, task)
+    faults: FaultSource | None = servo if hasattr(servo, "faults") else None   # type: ignore[assignment]
+    failsafes = Failsafes(cfg.failsafe, manager, faults, period_s=cfg.controller.sample_s)
+    task = ControlTask(clock, nav, manager, rudder, servo, period_s=cfg.controller.sample_s,
+                       failsafes=failsafes)
+    return ControlPart(controller, ctx, manager, rudder, task, failsafes)
 
 
 class Autopilot:
@@ -127,7 +134,8 @@ class Autopilot:
             boot_s = self.wall.now()
         self._stop = False
         self._closed = False
-        self.params = ParamStore(cfg, cfg.params_path, on_change=self._apply_config)
+        self.params = ParamStore(cfg, cfg.params_path, specs=param_table(cfg.nav.source),
+                                 on_change=self._apply_config)
         self.params.load()                          # persisted PARAM_SETs over the YAML
         cfg = self.params.config
         self.cfg = cfg
@@ -138,11 +146,18 @@ class Autopilot:
         self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
         part = build_control(cfg, self.mission, self.nav, self.servo, self.control_clock)
         self.controller, self.ctx, self.manager = part.controller, part.ctx, part.manager
-        self.rudder, self.control_task = part.rudder, part.task
+        self.rudder, self.control_task, self.failsafes = part.rudder, part.task, part.failsafes
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
         self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
-                                      tlog_path=tlog)
+                                      tlog_path=tlog, health=self.failsafes.health,
+                                      signing_state_path=cfg.signing_state_path)
+        self.failsafes.gcs_silence_s = self._gcs_silence_s
+
+    def _gcs_silence_s(self) -> float | None:
+        """Seconds since the last GCS heartbeat on any link (wall clock), None before any."""
+        last = self.vehicle.last_gcs_heartbeat_s()
+        return None if last is None else self.wall.now() - last
 
     # -- configuration changes from PARAM_SET -------------------------------------------
     def _apply_config(self, new: AutopilotConfig) -> None:
@@ -151,6 +166,10 @@ class Autopilot:
         self.ctx.config = new.modes
         if hasattr(self, "nav") and hasattr(self.nav, "cfg"):
             self.nav.cfg = new.nav           # type: ignore[attr-defined]
+        if hasattr(self, "nav") and hasattr(self.nav, "nmea"):
+            self.nav.nmea = new.nav.nmea     # type: ignore[attr-defined]  (FS_NAV_TIMEOUT with NMEA)
+        self.servo.cfg = new.can_servo       # FS_SERVO_TMO: the feedback timeout, read each service()
+        self.failsafes.cfg = new.failsafe
         self.rudder.angle_max_rad = new.controller.rudder.angle_max_rad
         self.cfg = new
 
@@ -201,6 +220,7 @@ class Autopilot:
             return
         self._closed = True
         log.info("control task: %s", json.dumps(dataclasses.asdict(self.control_task.stats)))
+        log.info("failsafes: %s", json.dumps(dataclasses.asdict(self.failsafes.stats)))
         try:
             self.manager.disarm()
             self.rudder.command_rad = 0.0

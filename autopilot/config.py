@@ -8,8 +8,9 @@
     can_servo:  the DroneCAN rudder servo link               (autopilot.links.can_servo)
     controller: guidance + heading control, over a preset    (autopilot.control.path_controller)
     modes:      mode settings                                (autopilot.modes.base)
-    failsafe:   failsafe settings                            (here)
-    state_dir:  mission and parameter files (relative paths: to the working directory)
+    failsafe:   what the failsafes do                        (autopilot.failsafe)
+    state_dir:  mission, parameter and signing-timestamp files (relative paths: to the
+                working directory)
     logs_dir:   .tlog files
 
 An unknown key anywhere is an error naming the file and the key; a missing key takes
@@ -23,25 +24,13 @@ from typing import Any
 
 from autopilot.configio import ConfigError, from_mapping
 from autopilot.control.path_controller import ControllerConfig, controller_config
+from autopilot.failsafe import FailsafeConfig
 from autopilot.links.can_bus import CanBusConfig
 from autopilot.links.can_servo import CanServoConfig
 from autopilot.links.mavlink_nav import MavlinkNavConfig
 from autopilot.links.mavlink import MavlinkConfig
 from autopilot.links.nmea import NmeaConfig
 from autopilot.modes.base import ModesConfig
-
-
-@dataclass(frozen=True)
-class FailsafeConfig:
-    """YAML section `failsafe:` (the reliability issue wires the actions)."""
-
-    gcs_enable: bool = False         # act on GCS heartbeat loss
-    gcs_timeout_s: float = 5.0       # no GCS heartbeat this long: GCS lost
-    servo_timeout_s: float = 1.0     # no servo feedback this long: rudder link lost
-
-    def __post_init__(self) -> None:
-        if self.gcs_timeout_s <= 0.0 or self.servo_timeout_s <= 0.0:
-            raise ConfigError("failsafe timeouts must be > 0")
 
 
 @dataclass(frozen=True)
@@ -80,6 +69,11 @@ class AutopilotConfig:
     def params_path(self) -> Path:
         return Path(self.state_dir) / "params.json"
 
+    @property
+    def signing_state_path(self) -> Path:
+        """MAVLink 2 signing timestamps (autopilot/links/mavlink/signing.py), beside the mission."""
+        return Path(self.state_dir) / "signing.json"
+
 
 def config_from_mapping(data: dict[str, Any], where: str = "") -> AutopilotConfig:
     """Build the AutopilotConfig from a parsed YAML mapping.
@@ -97,6 +91,7 @@ def config_from_mapping(data: dict[str, Any], where: str = "") -> AutopilotConfi
         raise ConfigError(f"{prefix}controller: expected a mapping")
     controller = controller_config(ctl, f"{prefix}controller")
     _check_moved_nav_keys(data.get("nav"), prefix)
+    _check_moved_failsafe_keys(data.get("failsafe"), prefix)
     cfg = from_mapping(AutopilotConfig, data, where)
     return AutopilotConfig(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__},
                               "controller": controller})
@@ -111,3 +106,23 @@ def _check_moved_nav_keys(nav: Any, prefix: str) -> None:
             raise ConfigError(f"{prefix}nav.{key}: unknown key; the NMEA settings moved to the "
                               f"sub-section nav.nmea: (nav.nmea.{key[5:]})")
 
+
+
+# keys of `failsafe:` that acted on nothing and were removed: where their meaning lives now
+_MOVED_FAILSAFE_KEYS = {
+    "servo_timeout_s": "can_servo.feedback_timeout_s (parameter FS_SERVO_TMO): the CAN link's "
+                       "feedback timeout raises the servo fault the failsafe acts on",
+}
+
+
+def _check_moved_failsafe_keys(section: Any, prefix: str) -> None:
+    """Name the new place of a removed `failsafe.*` key instead of only "unknown"."""
+    if not isinstance(section, dict):
+        return
+    for key in section:
+        if key in _MOVED_FAILSAFE_KEYS:
+            raise ConfigError(f"{prefix}failsafe.{key}: removed; use {_MOVED_FAILSAFE_KEYS[key]}")
+        if key == "gcs_enable" and isinstance(section[key], bool):
+            word = "enabled" if section[key] else "disabled"
+            raise ConfigError(f"{prefix}failsafe.gcs_enable: {section[key]!r} is now a word "
+                              f"(FS_GCS_ENABLE): write gcs_enable: {word} (or continue_auto)")

@@ -39,6 +39,9 @@ class ParamSpec:
     scale: float = 1.0        # param value = config value * scale (unit conversion)
     is_int: bool = False      # INT32 on the wire (C-cast, ArduPilot style); bools are 0/1
     doc: str = ""
+    # a word field of the config (YAML Literal): the parameter is the word's index here,
+    # which is ArduPilot's number for the same choice where the parameter is ArduPilot's
+    choices: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not 0 < len(self.name) <= 16 or not self.name.isascii():
@@ -46,7 +49,7 @@ class ParamSpec:
 
     @property
     def param_type(self) -> int:
-        return PARAM_TYPE_INT32 if self.is_int else PARAM_TYPE_REAL32
+        return PARAM_TYPE_INT32 if self.is_int or self.choices else PARAM_TYPE_REAL32
 
 
 # The table. Units: config fields carry their unit in the name; `scale` converts.
@@ -89,12 +92,37 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec("RTL_ARRIVE_M", "modes.rtl_arrive_m", doc="RTL arrival radius [m]"),
     ParamSpec("CRUISE_SPEED", "modes.cruise_speed_mps", doc="nominal speed [m/s]"),
     ParamSpec("MAN_RUD_DEG", "modes.manual_rudder_max_deg", doc="MANUAL full-stick rudder [deg]"),
-    # failsafe settings (the reliability issue wires the actions)
+    # failsafes (autopilot/failsafe.py; ArduPilot Rover's names and numbers where it has them)
     ParamSpec("FS_NAV_TIMEOUT", "nav.stale_after_s", doc="position stale after [s]"),
+    ParamSpec("FS_EKF_ACTION", "failsafe.nav_action", choices=("disabled", "hold", "report"),
+              doc="nav lost in AUTO/GUIDED/RTL: 0 disabled, 1 HOLD, 2 report only"),
+    ParamSpec("FS_NAV_RUDDER", "failsafe.nav_rudder", choices=("amidships", "hold"),
+              doc="rudder in the nav-loss HOLD: 0 amidships, 1 held where it is"),
+    ParamSpec("FS_NAV_RESUME", "failsafe.nav_resume", choices=("when_asked", "automatic"),
+              doc="after nav loss: 0 stay in HOLD, 1 back to the mode left"),
+    ParamSpec("FS_NAV_RES_S", "failsafe.nav_resume_delay_s", doc="nav back this long before resuming [s]"),
+    ParamSpec("FS_GCS_ENABLE", "failsafe.gcs_enable", choices=("disabled", "enabled", "continue_auto"),
+              doc="GCS loss: 0 continue, 1 FS_ACTION, 2 FS_ACTION but continue in AUTO"),
     ParamSpec("FS_GCS_TIMEOUT", "failsafe.gcs_timeout_s", doc="GCS lost after [s]"),
-    ParamSpec("FS_GCS_ENABLE", "failsafe.gcs_enable", is_int=True, doc="0/1"),
-    ParamSpec("FS_SERVO_TMO", "failsafe.servo_timeout_s", doc="servo feedback lost after [s]"),
+    ParamSpec("FS_ACTION", "failsafe.action", choices=("none", "rtl", "hold"),
+              doc="GCS-loss action: 0 nothing, 1 RTL (HOLD if refused), 2 HOLD"),
+    ParamSpec("FS_SERVO_TMO", "can_servo.feedback_timeout_s", doc="servo feedback lost after [s]"),
 )
+
+
+# FS_NAV_TIMEOUT is "position stale after [s]" for every source: the field that says it
+NAV_TIMEOUT_PATH = {"mavlink": "nav.stale_after_s", "nmea": "nav.nmea.position_max_age_s"}
+
+
+def param_table(nav_source: str) -> tuple[ParamSpec, ...]:
+    """The table for a configuration: FS_NAV_TIMEOUT names the nav source's own staleness field.
+
+    Args:
+        nav_source: `nav.source` ("mavlink" or "nmea").
+    """
+    path = NAV_TIMEOUT_PATH.get(nav_source, NAV_TIMEOUT_PATH["mavlink"])
+    return tuple(dataclasses.replace(s, path=path) if s.name == "FS_NAV_TIMEOUT" else s
+                 for s in PARAM_TABLE)
 
 
 def get_path(obj: Any, path: str) -> Any:
@@ -177,11 +205,17 @@ class ParamStore(Generic[C]):
         v = get_path(self.config, spec.path)
         if v is None:
             return math.nan
+        if spec.choices:
+            return float(spec.choices.index(v))
         return float(v) * spec.scale
 
     def _config_value(self, spec: ParamSpec, value: float, current: Any) -> Any:
         if not math.isfinite(value):
             raise ConfigError(f"{spec.name}: not a finite number")
+        if spec.choices:
+            if value != round(value) or not 0 <= value < len(spec.choices):
+                raise ConfigError(f"{spec.name}: expected 0..{len(spec.choices) - 1}")
+            return spec.choices[int(round(value))]
         v = value / spec.scale
         if isinstance(current, bool):
             if v not in (0.0, 1.0):

@@ -13,7 +13,9 @@ inside a controller:
   its observers and filters from the present state, and that step runs with dt = 0, so
   the rudder demand starts at the rudder applied (no kick);
 - a mode step that raises goes to HOLD (rudder amidships) with a STATUSTEXT;
-- a non-finite rudder demand becomes amidships; the demand is clamped to the rudder limit.
+- a non-finite rudder demand becomes amidships; the demand is clamped to the rudder limit;
+- before the mode runs, the failsafes (autopilot/failsafe.py: nav, servo, GCS, overrun) are
+  stepped once, with the nav answer and the rudder applied; they act through the manager.
 
 Each of these is counted in `ControlTaskStats` (logged at shutdown; hil's SITL run reads it).
 """
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
 from autopilot.clock import Clock
+from autopilot.failsafe import Failsafes
 from autopilot.modes.base import HOLD, SEV_CRITICAL, SEV_WARNING
 from autopilot.modes.manager import ModeManager
 from autopilot.types import NavState, RudderFeedback
@@ -153,10 +156,12 @@ class ControlTask:
         rudder: the rudder view (its angle_max_rad is the live limit, PARAM_SET included).
         servo: the rudder link. period_s: the task's period [s] (late-step threshold).
         max_gap_s: gap [s] beyond which the active mode is re-seeded.
+        failsafes: stepped once per step before the mode (None: no failsafes, unit tests).
     """
 
     def __init__(self, clock: Clock, nav: NavInput, manager: ModeManager, rudder: RudderView,
-                 servo: RudderOutput, period_s: float, max_gap_s: float = MAX_CONTROL_GAP_S) -> None:
+                 servo: RudderOutput, period_s: float, max_gap_s: float = MAX_CONTROL_GAP_S,
+                 failsafes: Failsafes | None = None) -> None:
         self.clock = clock
         self.nav = nav
         self.manager = manager
@@ -164,6 +169,7 @@ class ControlTask:
         self.servo = servo
         self.period_s = period_s
         self.max_gap_s = max_gap_s
+        self.failsafes = failsafes
         self.stats = ControlTaskStats()
         self._last_s: float | None = None       # clock time of the previous step
         self._last_nav_s: float | None = None   # clock time of the previous step with a position
@@ -182,6 +188,8 @@ class ControlTask:
         dt = min(max(dt, 0.0), self.max_gap_s)
         applied = self.rudder.applied_rad
         nav = self.nav.latest(now)
+        if self.failsafes is not None:
+            self.failsafes.step(now, nav, applied)          # may switch mode (HOLD, RTL, back)
         if nav is not None:
             if self._last_nav_s is not None and now - self._last_nav_s > self.max_gap_s and self.manager.armed:
                 self._reseed(nav, now - self._last_nav_s, applied)

@@ -96,6 +96,7 @@ class ModeContext:
         self.mission_complete = False
         self.events: deque[tuple[str, Any]] = deque(maxlen=200)
         self.requested_mode: int | None = None
+        self.hold_rudder_rad = 0.0              # HOLD's rudder: amidships unless a failsafe holds it
 
     def text(self, severity: int, message: str) -> None:
         """Queue a STATUSTEXT."""

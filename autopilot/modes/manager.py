@@ -33,10 +33,18 @@ class ModeManager:
         self.mode: Mode = self.table[ctx.config.initial_mode]
         self.armed = False
         self.mode_changes = 0
+        self.mode_reason = "start"     # who chose the mode: "gcs", "failsafe", "request", ...
         self._warned_no_nav = False
 
-    def set_mode(self, number: int, nav: NavState | None) -> tuple[bool, str]:
-        """Switch mode; returns (accepted, reason). Re-selecting the current mode re-enters it."""
+    def set_mode(self, number: int, nav: NavState | None, reason: str | None = None) -> tuple[bool, str]:
+        """Switch mode; returns (accepted, why refused). Re-selecting the current mode re-enters it.
+
+        Args:
+            number: the mode's Rover number. nav: present position, or None.
+            reason: who asks ("gcs", "failsafe", ...), kept in `mode_reason`. None re-enters
+                without changing who chose the mode (a re-seed after a gap); a switch to
+                another mode without a reason is a "request" (e.g. RTL -> HOLD on arrival).
+        """
         new = self.table.get(number)
         if new is None:
             return False, f"mode {number} not supported"
@@ -50,12 +58,26 @@ class ModeManager:
             entered = False
         if not entered:
             return False, new.refusal or f"{new.name} refused"
+        if reason is not None or new is not self.mode:
+            self.mode_reason = reason or "request"
+            self.ctx.hold_rudder_rad = 0.0        # a chosen HOLD steers amidships
         if new is not self.mode:
             self.mode.exit()
         self.mode = new
         self.mode_changes += 1
-        log.info("mode %s", new.name)
+        log.info("mode %s (%s)", new.name, self.mode_reason)
         return True, ""
+
+    def failsafe_hold(self, rudder_rad: float, reason: str) -> None:
+        """HOLD now (it needs no position, so it never refuses), the rudder at rudder_rad.
+
+        Args:
+            rudder_rad: the rudder HOLD keeps [rad]: 0 (amidships) or the angle applied when
+                the failsafe struck (failsafe.nav_rudder = hold); the control step clamps it.
+            reason: kept in `mode_reason` ("failsafe").
+        """
+        self.set_mode(HOLD, None, reason=reason)
+        self.ctx.hold_rudder_rad = rudder_rad
 
     def arm(self, nav: NavState | None, force: bool = False) -> tuple[bool, str]:
         if self.armed:

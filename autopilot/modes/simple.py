@@ -22,9 +22,10 @@ class Manual(Mode):
 
 
 class Hold(Mode):
-    """Rudder amidships (the boat has no throttle to stop; it coasts straight)."""
+    """Rudder amidships (the boat has no throttle to stop; it coasts straight), or the angle a
+    failsafe holds (`ModeManager.failsafe_hold`, autopilot/failsafe.py)."""
 
     number, name, requires_position, autonomous = HOLD, "HOLD", False, False
 
     def update(self, nav: NavState | None, now_s: float, dt: float) -> RudderCommand:
-        return RudderCommand(angle_rad=0.0, stamp_s=now_s)
+        return RudderCommand(angle_rad=self.ctx.hold_rudder_rad, stamp_s=now_s)

@@ -9,6 +9,11 @@ mavlink:
     - /dev/ttyUSB0,57600              # SiK telemetry radio (device,baud)
   tlog: true
   params_per_service: 5               # pace PARAM_VALUE streams on the radio
+  # MAVLink 2 signing (docs/mavlink.md "Signing"): the same key in every ground station.
+  #   .venv/bin/python tools/signing_key.py /etc/autopilot/signing.key   (asks for the passphrase)
+  # signing:
+  #   key_file: /etc/autopilot/signing.key   # 64 hex characters, mode 600, never logged
+  #   required: true                         # false: unsigned read-only requests may watch
 nav:
   source: mavlink
   url: /dev/ttyAMA0,115200            # navigation computer sending GLOBAL_POSITION_INT + ATTITUDE
@@ -42,8 +47,14 @@ controller:
 modes:
   initial_mode: 4                     # HOLD
   manual_rudder_max_deg: 30.0
-failsafe:
-  gcs_enable: true
-  gcs_timeout_s: 5.0
+failsafe:                             # docs/reliability.md; each is a parameter (FS_*)
+  nav_action: hold                    # FS_EKF_ACTION: position/heading lost in AUTO/GUIDED/RTL -> HOLD
+  nav_rudder: amidships               # FS_NAV_RUDDER: rudder in that HOLD (or: hold, where it is)
+  nav_resume: when_asked              # FS_NAV_RESUME: stay in HOLD until a mode is set (or: automatic)
+  nav_resume_delay_s: 3.0             # FS_NAV_RES_S: with automatic, position back this long first
+  gcs_enable: disabled                # FS_GCS_ENABLE: GCS loss in AUTO continues, as boats do
+  #  gcs_enable: enabled              #   -> FS_ACTION after gcs_timeout_s (continue_auto: not in AUTO)
+  gcs_timeout_s: 5.0                  # FS_GCS_TIMEOUT
+  action: hold                        # FS_ACTION on GCS loss: hold, rtl (HOLD if refused) or none
 state_dir: /var/lib/autopilot
 logs_dir: /var/log/autopilot

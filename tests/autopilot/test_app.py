@@ -191,6 +191,9 @@ def test_a_long_gap_reseeds_the_mode_at_the_applied_rudder(rig):
 
 
 def test_a_position_outage_longer_than_the_limit_reseeds_when_it_ends(rig):
+    # the nav failsafe would leave RTL for HOLD (tests/autopilot/test_failsafe.py); report-only
+    # keeps RTL, so this is the control step's own re-seed at the end of the outage
+    rig.part.failsafes.cfg = dataclasses.replace(rig.part.failsafes.cfg, nav_action="report")
     rig.start_rtl()
     task = rig.part.task
     for _ in range(40):                                       # 4 s of loop without position

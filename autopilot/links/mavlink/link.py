@@ -3,18 +3,19 @@
 One `Link` per connection string of `mavlink.links`, all served at once. Received
 messages go through one table from message id to handler (`Dispatch`), which the
 vehicle assembles from the protocol services; there is no if-chain on message types.
-Everything a peer sends that is not for us, garbled, or makes a handler fail is counted
-in the link's `LinkStats`, never raised.
+Everything a peer sends that is not for us, garbled, refused by the signing gate
+(signing.py), or makes a handler fail is counted in the link's `LinkStats`, never raised.
 """
 from __future__ import annotations
 
 import logging
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Mapping
 
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
+from autopilot.links.mavlink.signing import Signing, SigningConfig
 from autopilot.links.mavlink.tlog import TlogWriter
 from autopilot.mavlink_wire import DIALECT_NAME, mavutil
 from autopilot.mavlink_wire import dialect as M
@@ -38,6 +39,7 @@ class MavlinkConfig:
     max_mission_items: int = 500          # including the home slot
     params_per_service: int = 20          # PARAM_VALUEs sent per service() while listing
     max_messages_per_service: int = 500   # per link, so a flood cannot starve the loop
+    signing: SigningConfig = field(default_factory=SigningConfig)   # MAVLink 2 signing (signing.py)
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 254:
@@ -64,6 +66,7 @@ class LinkStats:
     commands: int = 0
     commands_unsupported: int = 0
     gcs_heartbeats: int = 0
+    signing_rejected: int = 0      # refused by the signing gate (reasons in SigningStats)
 
 
 @dataclass
@@ -107,13 +110,15 @@ class LinkSet:
         clock: link clock (wall monotonic) for GCS heartbeat times.
         tlog: where every packet in and out is logged, or None.
         connect: connection factory (url, sysid) -> connection; tests pass in-memory pipes.
+        signing: the signing gate (None: no signing at all, as without a key file).
     """
 
     def __init__(self, cfg: MavlinkConfig, clock: Clock, tlog: TlogWriter | None,
-                 connect: Callable[[str, int], Any] = connect) -> None:
+                 connect: Callable[[str, int], Any] = connect, signing: Signing | None = None) -> None:
         self.cfg = cfg
         self.clock = clock
         self.tlog = tlog
+        self.signing = signing
         self._links = [Link(i, url, connect(url, cfg.sysid), LinkStats()) for i, url in enumerate(cfg.links)]
         self._closed = False
 
@@ -128,9 +133,17 @@ class LinkSet:
 
     # -- out -------------------------------------------------------------------------------
     def send(self, link: Link, msg: Any) -> None:
-        """Pack and send one message on one link; a failure is counted (send_errors)."""
+        """Pack (and sign, with a key) and send one message on one link; a failure is counted
+        (send_errors). The link id of a signature is the link's index."""
         try:
-            link.conn.mav.send(msg)
+            if self.signing is not None and self.signing.enabled:
+                mav = link.conn.mav
+                frame = self.signing.sign(msg.pack(mav), msg.crc_extra, link.index)
+                msg._msgbuf = bytearray(frame)       # what the .tlog records
+                link.conn.write(frame)
+                mav.seq = (mav.seq + 1) % 256
+            else:
+                link.conn.mav.send(msg)
             link.stats.tx += 1
         except (OSError, ValueError, struct.error) as err:
             link.stats.send_errors += 1
@@ -169,6 +182,9 @@ class LinkSet:
             if msg.get_srcSystem() == self.cfg.sysid and msg.get_srcComponent() == COMPONENT_ID:
                 link.stats.ignored += 1          # our own echo (multicast, loops)
                 continue
+            if self.signing is not None and not self.signing.admit(msg):
+                link.stats.signing_rejected += 1  # unsigned, wrongly signed, replayed, MAVLink 1
+                continue
             if not self.for_us(msg):
                 link.stats.not_for_us += 1
                 continue
@@ -193,7 +209,12 @@ class LinkSet:
         return tc is None or tc in (0, COMPONENT_ID)
 
     def on_heartbeat(self, link: Link, msg: Any) -> None:
-        """HEARTBEAT handler: remember when a ground station was last heard (link clock)."""
+        """HEARTBEAT handler: remember when a ground station was last heard (link clock).
+
+        With signing on, only a signed heartbeat counts (an unsigned one may pass with
+        `required: false`, but must not keep the GCS failsafe from acting)."""
+        if self.signing is not None and self.signing.enabled and not msg.get_signed():
+            return
         if msg.type == M.MAV_TYPE_GCS:
             link.stats.gcs_heartbeats += 1
             link.last_gcs_heartbeat_s = self.clock.now()
@@ -210,6 +231,9 @@ class LinkSet:
     def total_handler_errors(self) -> int:
         return sum(link.stats.handler_errors for link in self._links)
 
+    def total_signing_rejected(self) -> int:
+        return sum(link.stats.signing_rejected for link in self._links)
+
     # -- life ------------------------------------------------------------------------------------
     def flush(self) -> None:
         if self.tlog is not None:
@@ -225,5 +249,7 @@ class LinkSet:
                 link.conn.close()
             except OSError:
                 pass
+        if self.signing is not None:
+            self.signing.close()
         if self.tlog is not None:
             self.tlog.close()

@@ -54,7 +54,7 @@ class ModeControl:
         Returns:
             MAV_RESULT: ACCEPTED, DENIED (mode refused), UNSUPPORTED (no such mode).
         """
-        ok, why = self.manager.set_mode(number, self._now_nav())
+        ok, why = self.manager.set_mode(number, self._now_nav(), reason="gcs")
         if not ok:
             self._links.statustext(SEV_WARNING, why or f"mode {number} refused")
             return M.MAV_RESULT_DENIED if number in self.manager.table else M.MAV_RESULT_UNSUPPORTED

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from autopilot.failsafe import Health
 from autopilot.links.mavlink.link import Link, LinkSet
 from autopilot.mavlink_wire import dialect as M
 from autopilot.modes.base import AUTO, MANUAL
@@ -26,9 +27,11 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILIT
 MAX_RATE_HZ = 50.0                  # SET_MESSAGE_INTERVAL asks above this are capped
 HEARTBEAT_PERIOD_S = 1.0
 NO_MISSION_TOTAL = 65535            # MISSION_CURRENT.total without a mission (UINT16_MAX)
-# SYS_STATUS sensors: position fix, heading, path control (armed only), rudder servo
+# SYS_STATUS sensors: position fix, heading, path control (armed only), rudder servo, the
+# ground-station link (our pilot input comes over it), heading control timing (armed only)
 _GPS, _YAW = M.MAV_SYS_STATUS_SENSOR_GPS, M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
 _XY, _MOTORS = M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL, M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+_GCS, _TIMING = M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER, M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,8 @@ class VehicleView:
     link_handler_errors: int = 0
     nav_bad_data: int = 0                   # position input: rejected + transport errors
     nav_stale_events: int = 0
+    health: Health | None = None            # the failsafes' view (None: no failsafes)
+    signing_rejected: int | None = None     # frames the signing gate refused (None: no key)
 
 
 Producer = Callable[[VehicleView], list[Any]]
@@ -86,14 +91,26 @@ def autopilot_version(v: VehicleView) -> list[Any]:
 
 def sys_status(v: VehicleView) -> list[Any]:
     """SYS_STATUS: sensor bits and health; errors_count1..4 = link bad data, handler errors,
-    position-input bad data, position-input stale events (a bad link shows as a number)."""
-    present = _GPS | _YAW | _XY | _MOTORS
-    enabled = present if v.armed else _GPS | _YAW | _MOTORS
+    position-input bad data, position-input stale events (a bad link shows as a number).
+
+    Health (docs/mavlink.md): GPS/YAW = a fresh position and heading; XY control = that, and
+    no nav failsafe; MOTOR_OUTPUTS = servo feedback and no servo fault; RC_RECEIVER = a GCS
+    heard within FS_GCS_TIMEOUT; ATTITUDE_STABILIZATION = no control-loop overrun lately.
+    """
+    h = v.health or Health()
+    present = _GPS | _YAW | _XY | _MOTORS | _GCS | _TIMING
+    enabled = present if v.armed else _GPS | _YAW | _MOTORS | _GCS
     health = 0
     if v.nav is not None:
-        health |= _GPS | _YAW | _XY
-    if v.rudder_healthy:
+        health |= _GPS | _YAW
+        if h.nav_ok:
+            health |= _XY
+    if v.rudder_healthy and h.servo_ok:
         health |= _MOTORS
+    if h.gcs_ok:
+        health |= _GCS
+    if h.timing_ok:
+        health |= _TIMING
     return [M.MAVLink_sys_status_message(present, enabled, health, 0, 65535, -1, -1, 0, 0,
                                          min(v.link_bad_data, 65535), min(v.link_handler_errors, 65535),
                                          min(v.nav_bad_data, 65535), min(v.nav_stale_events, 65535))]
@@ -177,6 +194,19 @@ def named_value_float(v: VehicleView) -> list[Any]:
             M.MAVLink_named_value_float_message(t, b"f_hat_dps2", math.degrees(out.f_hat_rad_s2))]
 
 
+def named_value_int(v: VehicleView) -> list[Any]:
+    """Counters a ground station can plot: `ctl_ovrun` (control-loop overruns), `sig_rej`
+    (frames the signing gate refused, with a key only)."""
+    out = []
+    if v.health is not None:
+        out.append(M.MAVLink_named_value_int_message(v.time_boot_ms, b"ctl_ovrun",
+                                                     min(v.health.overruns, 2 ** 31 - 1)))
+    if v.signing_rejected is not None:
+        out.append(M.MAVLink_named_value_int_message(v.time_boot_ms, b"sig_rej",
+                                                     min(v.signing_rejected, 2 ** 31 - 1)))
+    return out
+
+
 def system_time(v: VehicleView) -> list[Any]:
     return [M.MAVLink_system_time_message(0, v.time_boot_ms)]
 
@@ -194,6 +224,7 @@ PRODUCERS: dict[int, Producer] = {
     M.MAVLINK_MSG_ID_HOME_POSITION: home_position,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: mission_current,
     M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: named_value_float,
+    M.MAVLINK_MSG_ID_NAMED_VALUE_INT: named_value_int,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
 }
 # Streamed messages and their default rates [Hz] per link (0 = only on request); the
@@ -208,12 +239,14 @@ DEFAULT_RATE_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 2.0,
+    M.MAVLINK_MSG_ID_NAMED_VALUE_INT: 1.0,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: 0.0,
 }
 # REQUEST_DATA_STREAM groups (ArduPilot SRn_ contents, restricted to what we produce).
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT,
-                                        M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT),
+                                        M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+                                        M.MAVLINK_MSG_ID_NAMED_VALUE_INT),
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT),
     M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),

@@ -10,6 +10,7 @@ ArduPilot splits GCS_Common / GCS_Param / MissionItemProtocol):
     mission_protocol.py  upload / download / clear / set-current, MISSION_CURRENT
     param_protocol.py    PARAM_REQUEST_LIST / _READ / PARAM_SET
     mode_control.py      every change to mode state, through the ModeManager
+    signing.py           MAVLink 2 signing: the gate every received frame passes, signing out
     tlog.py              the .tlog writer
 
 Wire messages stop here: the core sees `ModeManager`, `MissionStore`, `ParamStore`.
@@ -25,12 +26,14 @@ from pathlib import Path
 from typing import Any, Callable, Protocol
 
 from autopilot.clock import Clock
+from autopilot.failsafe import Health
 from autopilot.geo import LocalFrame
 from autopilot.links.mavlink.commands import CommandService
 from autopilot.links.mavlink.link import Dispatch, Handler, Link, LinkSet, MavlinkConfig, connect
 from autopilot.links.mavlink.mission_protocol import MissionProtocol, mission_state
 from autopilot.links.mavlink.mode_control import ModeControl
 from autopilot.links.mavlink.param_protocol import ParamProtocol
+from autopilot.links.mavlink.signing import Signing
 from autopilot.links.mavlink.telemetry import Telemetry, VehicleView
 from autopilot.links.mavlink.tlog import TlogWriter
 from autopilot.mavlink_wire import dialect as M
@@ -88,15 +91,21 @@ class MavlinkVehicle:
         control_clock: the control clock (nav stamps; in SITL simulator time).
         boot_s: control-clock time at start (time_boot_ms = control time - boot_s).
         tlog_path: where to write the .tlog, or None.
-        wall_time_s: UNIX time for .tlog stamps only.
+        wall_time_s: UNIX time for .tlog stamps and signing timestamps (never for intervals).
         connect: connection factory (tests may pass their own).
+        health: the failsafes' SYS_STATUS view (autopilot.failsafe.Failsafes.health), or None.
+        signing_state_path: where signing timestamps persist (None: memory only).
+    Raises:
+        ConfigError: a link cannot be opened, or the signing key file is refused.
     """
 
     def __init__(self, cfg: MavlinkConfig, manager: ModeManager, mission: MissionStore,
                  params: ParamStore, nav: NavProvider, rudder: RudderState, link_clock: Clock,
                  control_clock: Clock, boot_s: float = 0.0, tlog_path: Path | None = None,
                  wall_time_s: Callable[[], float] | None = None,
-                 connect: Callable[[str, int], Any] = connect) -> None:
+                 connect: Callable[[str, int], Any] = connect,
+                 health: Callable[[], Health] | None = None,
+                 signing_state_path: Path | None = None) -> None:
         self.cfg = cfg
         self.manager = manager
         self.mission = mission
@@ -106,9 +115,12 @@ class MavlinkVehicle:
         self.clock = link_clock
         self.control_clock = control_clock
         self.boot_s = boot_s
-        # wall time only for .tlog stamps (a report, not control)
-        tlog = TlogWriter(tlog_path, wall_time_s or time.time) if tlog_path else None
-        self.links = LinkSet(cfg, link_clock, tlog, connect)
+        self.health = health
+        # wall time only for .tlog stamps and signing timestamps (reports, not intervals)
+        wall = wall_time_s or time.time
+        self.signing = Signing(cfg.signing, signing_state_path, wall, link_clock.now)
+        tlog = TlogWriter(tlog_path, wall) if tlog_path else None
+        self.links = LinkSet(cfg, link_clock, tlog, connect, self.signing)
         self.modes = ModeControl(manager, self.links, self.now_nav, control_clock.now)
         self.telemetry = Telemetry(self.links, self.view)
         self.mission_protocol = MissionProtocol(cfg, self.links, mission, self.modes, link_clock, self.view)
@@ -117,7 +129,8 @@ class MavlinkVehicle:
         self.dispatch: Dispatch = merge_handlers(
             {M.MAVLINK_MSG_ID_HEARTBEAT: self.links.on_heartbeat,
              M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
-             M.MAVLINK_MSG_ID_PING: self._on_ping},
+             M.MAVLINK_MSG_ID_PING: self._on_ping,
+             M.MAVLINK_MSG_ID_SETUP_SIGNING: self._on_setup_signing},
             self.commands.handlers(), self.mission_protocol.handlers(), self.param_protocol.handlers(),
             self.telemetry.handlers(), self.modes.handlers())
 
@@ -131,6 +144,7 @@ class MavlinkVehicle:
         self._drain_events()
         self.param_protocol.stream()
         self.telemetry.send_due(now)
+        self.signing.poll()
         self.links.flush()
 
     def close(self) -> None:
@@ -180,7 +194,9 @@ class MavlinkVehicle:
             link_handler_errors=self.links.total_handler_errors(),
             # errors_count3/4: the position input's bad input and its valid -> stale transitions
             nav_bad_data=nav_stats.rejected + nav_stats.bad_data if nav_stats is not None else 0,
-            nav_stale_events=nav_stats.stale_events if nav_stats is not None else 0)
+            nav_stale_events=nav_stats.stale_events if nav_stats is not None else 0,
+            health=self.health() if self.health is not None else None,
+            signing_rejected=self.links.total_signing_rejected() if self.signing.enabled else None)
 
     # -- small services ----------------------------------------------------------------------------
     def _drain_events(self) -> None:
@@ -194,6 +210,14 @@ class MavlinkVehicle:
     def _on_timesync(self, link: Link, msg: Any) -> None:
         if msg.tc1 == 0:           # a request: answer with our time [ns, control clock]
             self.links.send(link, M.MAVLink_timesync_message(int(self.boot_time_s() * 1e9), msg.ts1))
+
+    def _on_setup_signing(self, link: Link, msg: Any) -> None:
+        """SETUP_SIGNING is ignored: the key comes only from mavlink.signing.key_file."""
+        self.signing.stats.setup_signing_ignored += 1
+        log.warning("SETUP_SIGNING from %d/%d ignored (the key is mavlink.signing.key_file)",
+                    msg.get_srcSystem(), msg.get_srcComponent())
+        self.links.send(link, M.MAVLink_statustext_message(
+            4, b"SETUP_SIGNING ignored: key file only"))
 
     def _on_ping(self, link: Link, msg: Any) -> None:
         if msg.target_system == 0:

@@ -47,6 +47,7 @@ class VehicleEnd:
 
     def __init__(self, sysid: int, inbound: bytearray, outbound: bytearray) -> None:
         self.mav = M.MAVLink(Sink(outbound), srcSystem=sysid, srcComponent=1)
+        self._outbound = outbound
         self._parser = M.MAVLink(None)
         self._parser.robust_parsing = True
         self._inbound = inbound
@@ -59,6 +60,10 @@ class VehicleEnd:
             self._inbound.clear()
             self._queue.extend(self._parser.parse_buffer(data) or [])
         return self._queue.popleft() if self._queue else None
+
+    def write(self, buf: bytes) -> None:
+        """Raw bytes out (the vehicle writes its signed frames itself)."""
+        self._outbound.extend(buf)
 
     def close(self) -> None:
         self.closed = True
@@ -121,7 +126,8 @@ def make_modes(mission: MissionStore) -> tuple[ModeContext, ModeManager]:
 class Bench:
     """A vehicle with its real mode manager, mission and parameter stores on n pipes."""
 
-    def __init__(self, n_links: int = 1, home: bool = True, mission: bool = True, **mav_kw) -> None:
+    def __init__(self, n_links: int = 1, home: bool = True, mission: bool = True,
+                 vehicle_kw: dict | None = None, **mav_kw) -> None:
         self.clock = ManualClock(T0_S)              # link clock: heartbeats, retries, schedules
         self.control_clock = ManualClock(T0_S)
         self.pipes = [Pipe() for _ in range(n_links)]
@@ -137,7 +143,7 @@ class Bench:
         links = tuple(f"pipe:{i}" for i in range(n_links))
         self.vehicle = MavlinkVehicle(MavlinkConfig(links=links, **mav_kw), self.manager, self.mission,
                                       self.params, self.nav, self.rudder, self.clock, self.control_clock,
-                                      boot_s=T0_S, connect=self._connect)
+                                      boot_s=T0_S, connect=self._connect, **(vehicle_kw or {}))
 
     def _connect(self, url: str, sysid: int) -> VehicleEnd:
         return self.pipes[int(url.split(":")[1])].connect(sysid)

@@ -13,7 +13,7 @@ def test_param_list_streams_every_index_once_in_bounded_bursts(bench):
     for _ in range(5):
         bursts.append(of_type(bench.service(), "PARAM_VALUE"))
     n = bench.params.count
-    assert [len(x) for x in bursts] == [20, n - 20, 0, 0, 0] and n > 20
+    assert [len(x) for x in bursts] == [min(20, max(n - 20 * i, 0)) for i in range(5)] and 40 < n <= 100
     values = [m for burst in bursts for m in burst]
     assert [m.param_index for m in values] == list(range(n))
     assert {m.param_count for m in values} == {n}

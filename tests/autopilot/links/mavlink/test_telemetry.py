@@ -8,6 +8,7 @@ import pytest
 from mavlink_bench import FRAME, HOME, TICK_S, Bench, of_type, timed
 
 from autopilot.control.path_controller import ControlOutput
+from autopilot.failsafe import Health
 from autopilot.links.mavlink.telemetry import (CAPABILITIES, DEFAULT_RATE_HZ, PRODUCERS, STREAM_GROUPS,
                                                VehicleView, heartbeat, mission_current, servo_output_raw)
 from autopilot.mavlink_wire import dialect as M
@@ -24,7 +25,7 @@ FULL = VehicleView(sysid=1, time_boot_ms=123_456, mode=AUTO, autonomous=True, ar
                    control=OUT, target_speed_mps=5.0, rudder_command_rad=math.radians(17.5),
                    rudder_angle_max_rad=math.radians(35.0), rudder_healthy=True, mission_seq=2,
                    mission_total=3, mission_state=M.MISSION_STATE_ACTIVE, link_bad_data=70_000,
-                   link_handler_errors=2, nav_bad_data=3, nav_stale_events=4)
+                   link_handler_errors=2, nav_bad_data=3, nav_stale_events=4, health=Health(overruns=3))
 EMPTY = dataclasses.replace(FULL, mode=HOLD, autonomous=False, armed=False, nav=None, position_deg=None,
                             home=None, control=None, mission_seq=0, mission_total=0,
                             mission_state=M.MISSION_STATE_NO_MISSION)
@@ -211,7 +212,9 @@ def test_telemetry_content(bench):
     mc = of_type(msgs, "MISSION_CURRENT")[0]
     assert (mc.seq, mc.total, mc.mission_state) == (1, 3, M.MISSION_STATE_NOT_STARTED)
     sys_status = of_type(msgs, "SYS_STATUS")[0]
-    assert sys_status.onboard_control_sensors_health == 0x20 | 0x1000 | 0x4000 | 0x8000
+    # GPS, yaw, xy control, motor outputs, RC receiver (the GCS link), attitude stabilisation
+    # (control timing): the bench has no failsafes, so the last two are healthy
+    assert sys_status.onboard_control_sensors_health == 0x20 | 0x1000 | 0x4000 | 0x8000 | 0x10000 | 0x800
 
 
 def test_sys_status_carries_the_nav_input_counters(bench):
