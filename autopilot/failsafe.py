@@ -261,7 +261,7 @@ class Failsafes:
         name = mgr.mode.name
         if cfg.nav_action == "report":
             log.error("nav failsafe: no position in %s (report only: rudder amidships)", name)
-            mgr.ctx.text(SEV_CRITICAL, f"Nav lost in {name}: report only")
+            mgr.ctx.text(SEV_CRITICAL, f"No position in {name}: report only")
             return
         rudder = applied_rad if cfg.nav_rudder == "hold" else 0.0
         mgr.failsafe_hold(rudder, REASON)
@@ -270,7 +270,7 @@ class Failsafes:
         self.stats.nav_holds += 1
         log.error("nav failsafe: no position in %s -> HOLD, rudder %s (%.1f deg)", name,
                   cfg.nav_rudder, math.degrees(rudder))
-        mgr.ctx.text(SEV_CRITICAL, f"Failsafe: nav lost, {name} -> HOLD")
+        mgr.ctx.text(SEV_CRITICAL, f"Failsafe: no position, {name} -> HOLD")
 
     def _resume(self, nav: NavState, applied_rad: float) -> None:
         mgr = self.manager

@@ -101,7 +101,7 @@ def test_nav_loss_in_a_position_mode_holds_amidships(mode):
     assert (r.mgr.mode.number, r.mgr.mode_reason) == (HOLD, "failsafe")
     assert cmd == 0.0 and r.servo.sent[-1] == 0.0
     name = r.mgr.table[mode].name
-    assert r.texts() == [f"Failsafe: nav lost, {name} -> HOLD"]
+    assert r.texts() == [f"Failsafe: no position, {name} -> HOLD"]
     assert not r.fs.health().nav_ok
     assert (r.fs.stats.nav_losses, r.fs.stats.nav_holds) == (1, 1)
     r.step(50)                                           # still lost: no repeat
@@ -186,7 +186,7 @@ def test_nav_action_report_keeps_the_mode_with_the_rudder_amidships():
     r.nav.state = None
     assert r.step() == 0.0
     assert r.mgr.mode.number == AUTO
-    assert r.texts()[0] == "Nav lost in AUTO: report only"
+    assert r.texts()[0] == "No position in AUTO: report only"
     r.nav.state = Nav().state
     r.step()
     assert r.mgr.mode.number == AUTO and "Nav back" in r.texts()
