@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 
 LATE_FACTOR = 1.5            # a control step later than this many periods is an overrun
 OVERRUN_HOLD_S = 5.0         # the timing health bit stays bad this long after an overrun [s]
-OVERRUN_TEXT_EVERY_S = 10.0  # at most one overrun STATUSTEXT per this many seconds [s]
+OVERRUN_TEXT_EVERY_S = 10.0  # overrun STATUSTEXTs at least this far apart [s], and only when the count doubled
 SERVO_REPORT_ONLY = frozenset({"bus_error"})   # fault values that alarm but do not HOLD
 REASON = "failsafe"          # ModeManager.mode_reason of the modes set here
 
@@ -192,7 +192,10 @@ class Failsafes:
             return
         st.overruns += 1
         self._last_overrun_s = now_s
-        if now_s - self._last_overrun_text_s >= OVERRUN_TEXT_EVERY_S:
+        # said at the 1st, 2nd, 4th, 8th ... overrun, at least OVERRUN_TEXT_EVERY_S apart: a
+        # loop that keeps overrunning (SITL on a loaded machine) must not flood the link
+        doubled = st.overruns >= 2 * self._overruns_texted
+        if doubled and now_s - self._last_overrun_text_s >= OVERRUN_TEXT_EVERY_S:
             new = st.overruns - self._overruns_texted
             self._last_overrun_text_s, self._overruns_texted = now_s, st.overruns
             log.warning("control loop overrun: step %.0f ms after the last (period %.0f ms); "

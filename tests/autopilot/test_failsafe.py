@@ -310,6 +310,12 @@ def test_control_overruns_are_counted_reported_and_shown_for_a_while():
     assert r.fs.stats.overruns == 2 and r.texts() == []
     r.step(int(OVERRUN_HOLD_S / DT) + 1)
     assert r.fs.health().timing_ok and r.fs.health().overruns == 2
+    r.step(60)
+    r.step(1, dt=0.3)                                    # 11 s on, the count has doubled: said again
+    assert r.texts() == ["Control overrun 300 ms, 3 total"]
+    r.step(110)
+    r.step(1, dt=0.3)                                    # 11 s on, but 4 < 2 x 3: not yet
+    assert r.texts() == [] and r.fs.stats.overruns == 4
     assert r.fs.stats.max_step_gap_s == pytest.approx(0.5)
 
 

@@ -225,6 +225,11 @@ class Boat:
         self.listener.stop()
         return rc, self.listener.out_of_limits()
 
+    def failsafe_overruns(self) -> int:
+        m = self.client.recv("NAMED_VALUE_INT", 3.0, lambda m: m.name == "ctl_ovrun")
+        assert m is not None, "no ctl_ovrun counter in telemetry"
+        return m.value
+
     def failsafe_stats(self) -> dict:
         line = [ln for ln in self.v.log_text().splitlines() if "failsafes: {" in ln]
         return json.loads(line[-1].split("failsafes: ", 1)[1]) if line else {}
@@ -421,8 +426,9 @@ def test_gcs_loss_in_auto_takes_fs_action(boat_factory, action, mode):
 def test_a_stalled_control_loop_is_counted_and_reported(boat_factory):
     b = boat_factory()
     b.start_auto()
-    b.client.pump(1.0)
-    assert b.status(TIMING)
+    # start-up (imports, the first fsyncs) may have been late once: wait for the bit to be good
+    assert b.client.wait_until(lambda: b.status(TIMING), 9.0)
+    before = b.failsafe_overruns()
     mark = b.mark()
     b.v.proc.send_signal(signal.SIGSTOP)                         # the loop stalls 0.6 s
     time.sleep(0.6)
@@ -430,7 +436,7 @@ def test_a_stalled_control_loop_is_counted_and_reported(boat_factory):
     assert b.wait_text("Control overrun", 3.0, mark) is not None
     assert not b.status(TIMING)
     m = b.client.recv("NAMED_VALUE_INT", 3.0, lambda m: m.name == "ctl_ovrun")
-    assert m is not None and m.value >= 1
+    assert m is not None and m.value >= before + 1
     assert b.client.wait_until(lambda: b.status(TIMING), 9.0)   # healthy again after 5 s
     assert b.mode() == AUTO and b.v.alive()
     rc, bad = b.close()
