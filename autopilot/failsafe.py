@@ -9,9 +9,10 @@ it makes is one a ground station could have made:
                position or heading missing, stale or      (FS_EKF_ACTION, FS_NAV_RUDDER); back to the
                rejected)                                  mode it left when asked, or by itself once
                                                           the position is back (FS_NAV_RESUME)
-    servo      the rudder link's faults (CanServoAdapter: alarm to the GCS; HOLD in AUTO/GUIDED/RTL,
-               no feedback, stuck, implausible, offline)  so no controller integrates against a
-                                                          rudder that does not move
+    servo      the rudder link's faults (CanServoAdapter: alarm to the GCS at once; HOLD in
+               no feedback, stuck, implausible, offline)  AUTO/GUIDED/RTL once the fault lasted
+                                                          FS_TIMEOUT, so no controller integrates
+                                                          against a rudder that does not move
     gcs        seconds since the last GCS heartbeat       after FS_GCS_TIMEOUT in AUTO/GUIDED: continue
                (the MAVLink link set, wall clock)         (FS_GCS_ENABLE 0, default), or FS_ACTION:
                                                           RTL (HOLD if refused) or HOLD
@@ -68,6 +69,10 @@ class FailsafeConfig:
     gcs_enable: Literal["disabled", "enabled", "continue_auto"] = "disabled"
     gcs_timeout_s: float = 5.0           # FS_GCS_TIMEOUT: no GCS heartbeat this long: GCS lost
     action: Literal["none", "rtl", "hold"] = "hold"   # FS_ACTION (Rover: 0 nothing, 1 RTL, 2 hold)
+    # FS_TIMEOUT (Rover: how long a failsafe condition must last before its action): a servo
+    # fault this long -> HOLD (a lost position has FS_NAV_TIMEOUT, a lost GCS FS_GCS_TIMEOUT);
+    # one late Status on a loaded bus must not end a mission
+    timeout_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("nav_action", "nav_rudder", "nav_resume", "gcs_enable", "action"):
@@ -76,6 +81,8 @@ class FailsafeConfig:
                 raise ConfigError(f"failsafe.{name}={getattr(self, name)!r}: expected one of {list(allowed)}")
         if not 0.0 < self.gcs_timeout_s <= 600.0:
             raise ConfigError(f"failsafe.gcs_timeout_s={self.gcs_timeout_s}: expected (0, 600]")
+        if not 0.0 <= self.timeout_s <= 100.0:
+            raise ConfigError(f"failsafe.timeout_s={self.timeout_s}: expected [0, 100]")
         if not 0.0 <= self.nav_resume_delay_s <= 600.0:
             raise ConfigError(f"failsafe.nav_resume_delay_s={self.nav_resume_delay_s}: expected [0, 600]")
 
@@ -146,6 +153,7 @@ class Failsafes:
         self._nav_back_s: float | None = None     # position back since (control clock)
         # servo
         self._servo_faults: tuple[str, ...] = ()
+        self._servo_since_s: float | None = None  # acting faults present since (control clock)
         # gcs
         self._gcs_lost = False
         self._gcs_acted = False
@@ -168,7 +176,7 @@ class Failsafes:
         """
         self._now_s = now_s
         self._overrun(now_s)
-        self._servo()
+        self._servo(now_s)
         self._nav(now_s, nav, rudder_applied_rad)
         self._gcs(nav)
 
@@ -207,8 +215,12 @@ class Failsafes:
         faults = self.servo.faults if self.servo is not None else frozenset()
         return tuple(n for n in _names(faults) if n not in SERVO_REPORT_ONLY)
 
-    def _servo(self) -> None:
+    def _servo(self, now_s: float) -> None:
         faults = self._acting_servo_faults()
+        if not faults:
+            self._servo_since_s = None
+        elif self._servo_since_s is None:
+            self._servo_since_s = now_s
         if faults != self._servo_faults:
             if faults:
                 self.stats.servo_faults += 1
@@ -221,7 +233,8 @@ class Failsafes:
         mgr = self.manager
         # every step, not only at the raise: AUTO asked for while the servo is still faulty
         # is left again, so no controller integrates against a rudder that does not follow
-        if faults and mgr.armed and mgr.mode.autonomous:
+        lasted = self._servo_since_s is not None and now_s - self._servo_since_s >= self.cfg.timeout_s
+        if lasted and mgr.armed and mgr.mode.autonomous:
             left = mgr.mode.name
             mgr.failsafe_hold(0.0, REASON)
             self.stats.servo_holds += 1

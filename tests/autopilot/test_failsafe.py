@@ -57,6 +57,7 @@ class Servo:
 
 class Rig:
     def __init__(self, gcs_silence: bool = True, **failsafe) -> None:
+        failsafe.setdefault("timeout_s", 0.0)              # servo faults act at once (FS_TIMEOUT: its own test)
         self.cfg = dataclasses.replace(AutopilotConfig(), failsafe=FailsafeConfig(**failsafe))
         self.clock = ManualClock(100.0)
         self.nav, self.servo = Nav(), Servo()
@@ -216,6 +217,24 @@ def test_a_servo_fault_in_auto_alarms_holds_and_the_controller_stops_integrating
     assert r.fs.health().servo_ok
 
 
+def test_a_servo_fault_holds_only_once_it_lasted_fs_timeout():
+    r = Rig(timeout_s=1.0)
+    r.start()
+    r.servo.faults = frozenset({CanServoFault.FEEDBACK_TIMEOUT})
+    r.step()
+    assert r.texts() == ["Servo fault: feedback_timeout"]          # the alarm at once
+    r.step(8)
+    assert r.mgr.mode.number == AUTO
+    r.servo.faults = frozenset()                                   # a blip: cleared within FS_TIMEOUT
+    r.step()
+    r.servo.faults = frozenset({CanServoFault.FEEDBACK_TIMEOUT})
+    r.step(9)                                                      # 0.8 s since it came back
+    assert r.mgr.mode.number == AUTO                               # the wait started over
+    r.step(3)                                                      # 1.1 s
+    assert r.mgr.mode.number == HOLD
+    assert FailsafeConfig().timeout_s == 1.0
+
+
 def test_a_servo_fault_in_manual_alarms_but_leaves_the_pilot_in_control():
     r = Rig()
     r.start(MANUAL)
@@ -326,6 +345,7 @@ def test_control_overruns_are_counted_reported_and_shown_for_a_while():
     ("FS_ACTION", 1, "action", "rtl"), ("FS_ACTION", 0, "action", "none"),
     ("FS_EKF_ACTION", 2, "nav_action", "report"), ("FS_NAV_RUDDER", 1, "nav_rudder", "hold"),
     ("FS_NAV_RESUME", 1, "nav_resume", "automatic"), ("FS_GCS_TIMEOUT", 12.5, "gcs_timeout_s", 12.5),
+    ("FS_TIMEOUT", 2.5, "timeout_s", 2.5),
 ])
 def test_failsafe_parameters_set_their_field_by_arduPilot_number(name, value, path, expected):
     store = ParamStore(AutopilotConfig())

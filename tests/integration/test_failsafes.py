@@ -137,7 +137,7 @@ class Boat:
 
     def __init__(self, tmp_path: Path, failsafe: dict | None = None, servo_args: tuple[str, ...] = (),
                  first_wp_east_m: float = 0.0) -> None:
-        self.v = VehicleProcess(tmp_path)
+        self.v = VehicleProcess(tmp_path, servo=False)      # the node is started here
         self.group = f"ff01::6472:6f6e:{self.v.can_port:x}"
         self.v.extra = {"nav": {"clock": "monotonic", "stale_after_s": 1.0},
                         "can": {"channel": self.group, "port": self.v.can_port, "hop_limit": 0},
@@ -322,11 +322,11 @@ def test_servo_node_gone_alarms_and_holds(boat_factory):
     t_kill, mark = time.monotonic(), b.mark()
     b.node.kill()                                                 # power cut: no Status, no NodeStatus
     assert b.wait_text("Servo fault:", 4.0, mark) is not None
-    assert b.wait_text("Failsafe: servo, AUTO -> HOLD", 2.0, mark) is not None
+    assert b.wait_text("Failsafe: servo, AUTO -> HOLD", 3.0, mark) is not None
     t_act = time.monotonic() - t_kill
     assert b.wait_mode(HOLD, 2.0) and not b.status(MOTORS)
     t_amidships = b.amidships_after(t_kill)
-    assert t_amidships is not None and t_amidships < 2.0, t_amidships
+    assert t_amidships is not None and t_amidships < 3.0, t_amidships   # 0.5 s no feedback + FS_TIMEOUT 1 s
     mark = b.mark()
     b.node = servo_node(b.group, b.v.can_port)                    # the servo comes back
     assert b.wait_text("Servo fault cleared", 8.0, mark) is not None
@@ -348,7 +348,7 @@ def test_stuck_servo_alarms_holds_and_the_controller_stops(boat_factory):
     mark = b.mark()
     b.start_auto()
     assert b.wait_text("Servo fault: tracking_error", 8.0, mark) is not None
-    assert b.wait_text("Failsafe: servo, AUTO -> HOLD", 2.0, mark) is not None
+    assert b.wait_text("Failsafe: servo, AUTO -> HOLD", 3.0, mark) is not None
     t_fault = time.monotonic()
     t_act = t_fault - b.t_armed                                  # the demand moves from the arming on
     assert b.wait_mode(HOLD, 2.0)

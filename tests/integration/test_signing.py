@@ -119,7 +119,7 @@ def write_key(tmp_path: Path) -> Path:
 
 
 def signed_vehicle(tmp_path: Path, required: bool = True) -> VehicleProcess:
-    v = VehicleProcess(tmp_path)
+    v = VehicleProcess(tmp_path, servo=False)
     v.extra = {"nav": {"clock": "monotonic"},
                "mavlink": {"signing": {"key_file": str(write_key(tmp_path)), "required": required}}}
     return v

@@ -21,7 +21,7 @@ pytestmark = pytest.mark.timeout(40)
 
 def test_manual_rudder_reaches_servo_over_can(tmp_path):
     # no simulator here: the control clock is the monotonic one (with `sim` it would wait for frames)
-    v = VehicleProcess(tmp_path, extra={"nav": {"clock": "monotonic"}}).start()
+    v = VehicleProcess(tmp_path, extra={"nav": {"clock": "monotonic"}}, servo=False).start()   # its own node
     node = subprocess.Popen([sys.executable, "-m", "sim_bridge.servo_cli", "--can-interface", "udp_multicast",
                              "--can-channel", "ff01::6472:6f6e:6563:616e", "--can-port", str(v.can_port),
                              "--vessel", str(REPO / "configs/vessels/kvlcc2.yaml")],

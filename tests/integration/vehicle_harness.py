@@ -45,10 +45,15 @@ def offset(lat: float, lon: float, north_m: float, east_m: float) -> tuple[float
 
 
 class VehicleProcess:
-    """The autopilot as a subprocess with its own ports, state dir and logs dir."""
+    """The autopilot as a subprocess with its own ports, state dir and logs dir, and (servo =
+    True) the simulated DroneCAN servo node on its CAN bus: a vehicle without a working rudder
+    does not stay in AUTO (the servo failsafe, autopilot/failsafe.py)."""
 
-    def __init__(self, tmp_path: Path, state_dir: Path | None = None, extra: dict | None = None) -> None:
+    def __init__(self, tmp_path: Path, state_dir: Path | None = None, extra: dict | None = None,
+                 servo: bool = True) -> None:
         self.tmp = tmp_path
+        self.servo = servo
+        self.servo_proc: subprocess.Popen | None = None
         self.state_dir = state_dir or tmp_path / "state"
         self.logs_dir = tmp_path / "logs"
         self.gcs_port = free_udp_port()      # vehicle udpout -> client udpin (first GCS)
@@ -81,6 +86,13 @@ class VehicleProcess:
     def start(self) -> "VehicleProcess":
         self.write_config()
         env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+        if self.servo:
+            can = yaml.safe_load(self.config_path.read_text())["can"]
+            self.servo_proc = subprocess.Popen(
+                [sys.executable, "-m", "sim_bridge.servo_cli", "--can-interface", "udp_multicast",
+                 "--can-channel", can["channel"], "--can-port", str(can["port"]),
+                 "--vessel", str(REPO / "configs/vessels/yupeng.yaml")],
+                cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.log_path = self.tmp / f"autopilot-{self.gcs_port}.log"
         self._log = open(self.log_path, "ab")
         self.proc = subprocess.Popen([sys.executable, "-m", "autopilot.app", "--config", str(self.config_path),
@@ -101,6 +113,13 @@ class VehicleProcess:
                 self.proc.kill()
                 self.proc.wait(5)
         self._log.close()
+        if self.servo_proc is not None and self.servo_proc.poll() is None:
+            self.servo_proc.terminate()
+            try:
+                self.servo_proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.servo_proc.kill()
+                self.servo_proc.wait(5)
         return self.proc.returncode
 
     def log_text(self) -> str:
