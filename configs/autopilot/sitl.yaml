@@ -28,3 +28,16 @@ modes:
   initial_mode: 4                 # HOLD
 state_dir: out/sitl/state
 logs_dir: out/sitl/logs
+# Failsafes (docs/reliability.md; each a parameter, FS_*). The defaults, for reference:
+# failsafe:
+#   nav_action: hold            # FS_EKF_ACTION: no position in AUTO/GUIDED/RTL -> HOLD (report, disabled)
+#   nav_rudder: amidships       # FS_NAV_RUDDER: or hold (keep the rudder where it stands)
+#   nav_resume: when_asked      # FS_NAV_RESUME: or automatic (back to the mode left)
+#   nav_resume_delay_s: 3.0     # FS_NAV_RES_S
+#   gcs_enable: disabled        # FS_GCS_ENABLE: GCS loss continues; enabled / continue_auto -> FS_ACTION
+#   gcs_timeout_s: 5.0          # FS_GCS_TIMEOUT
+#   action: hold                # FS_ACTION: hold, rtl or none
+#   timeout_s: 1.0              # FS_TIMEOUT: a servo fault this long -> HOLD
+# MAVLink 2 signing (docs/mavlink.md "Signing"); the same passphrase in the ground station:
+# mavlink:
+#   signing: {key_file: out/sitl/signing.key, required: true}
