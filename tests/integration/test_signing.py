@@ -306,3 +306,19 @@ def test_mavproxy_with_signing_setup_controls_the_vehicle(tmp_path):
     assert n["rejected_unsigned"] >= 2 and n["signed_accepted"] > 0, n   # the unkeyed mode + SETUP_SIGNING
     assert n["setup_signing_ignored"] == 0                      # unsigned SETUP_SIGNING never got that far
     assert PASSPHRASE not in v.log_text() and KEY.hex() not in v.log_text()
+
+
+@pytest.mark.parametrize("mode, text, message", [(0o644, None, "group or others"),
+                                                  (0o600, "not a key", "64 hex characters")])
+def test_a_refused_key_file_stops_the_process_with_a_clear_message(tmp_path, mode, text, message):
+    v = signed_vehicle(tmp_path)
+    key_file = Path(v.extra["mavlink"]["signing"]["key_file"])
+    if text is not None:
+        key_file.write_text(text)
+    key_file.chmod(mode)
+    v.start()
+    assert v.proc is not None and v.proc.wait(20) == 2
+    v.stop()
+    out = v.log_text()
+    assert message in out and str(key_file) in out
+    assert KEY.hex() not in out and (text is None or text not in out)
