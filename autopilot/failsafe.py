@@ -16,8 +16,8 @@ it makes is one a ground station could have made:
     gcs        seconds since the last GCS heartbeat       after FS_GCS_TIMEOUT in AUTO/GUIDED: continue
                (the MAVLink link set, wall clock)         (FS_GCS_ENABLE 0, default), or FS_ACTION:
                                                           RTL (HOLD if refused) or HOLD
-    overrun    the spacing of the control steps           counted, STATUSTEXT, NAMED_VALUE_INT
-               (control clock)                            `ctl_ovrun`
+    overrun    the spacing of the control steps           counted, STATUSTEXT (rate-limited),
+               (control clock)                            NAMED_VALUE_INT `ctl_ovrun`
 
 Each one raises and clears with a STATUSTEXT and a log line, and shows in a SYS_STATUS health
 bit (`Health`, read by the MAVLink telemetry). Mode choices follow ArduPilot Rover
@@ -199,11 +199,14 @@ class Failsafes:
         if gap <= LATE_FACTOR * self.period_s:
             return
         st.overruns += 1
+        # the first overrun after OVERRUN_HOLD_S without one (the timing bit was good again) is
+        # always said; within a run of them only the 2nd, 4th, 8th ... at least
+        # OVERRUN_TEXT_EVERY_S apart: a loop that keeps overrunning (SITL on a loaded machine)
+        # must not flood the link
+        new_episode = self._last_overrun_s is None or now_s - self._last_overrun_s > OVERRUN_HOLD_S
         self._last_overrun_s = now_s
-        # said at the 1st, 2nd, 4th, 8th ... overrun, at least OVERRUN_TEXT_EVERY_S apart: a
-        # loop that keeps overrunning (SITL on a loaded machine) must not flood the link
         doubled = st.overruns >= 2 * self._overruns_texted
-        if doubled and now_s - self._last_overrun_text_s >= OVERRUN_TEXT_EVERY_S:
+        if new_episode or (doubled and now_s - self._last_overrun_text_s >= OVERRUN_TEXT_EVERY_S):
             new = st.overruns - self._overruns_texted
             self._last_overrun_text_s, self._overruns_texted = now_s, st.overruns
             log.warning("control loop overrun: step %.0f ms after the last (period %.0f ms); "

@@ -329,12 +329,16 @@ def test_control_overruns_are_counted_reported_and_shown_for_a_while():
     assert r.fs.stats.overruns == 2 and r.texts() == []
     r.step(int(OVERRUN_HOLD_S / DT) + 1)
     assert r.fs.health().timing_ok and r.fs.health().overruns == 2
-    r.step(60)
-    r.step(1, dt=0.3)                                    # 11 s on, the count has doubled: said again
+    r.step(1, dt=0.3)                                    # 5.4 s after the last: a new episode, said
     assert r.texts() == ["Control overrun 300 ms, 3 total"]
-    r.step(110)
-    r.step(1, dt=0.3)                                    # 11 s on, but 4 < 2 x 3: not yet
-    assert r.texts() == [] and r.fs.stats.overruns == 4
+    for _ in range(5):                                   # a run of them, 2.2 s apart
+        r.step(19)
+        r.step(1, dt=0.3)
+    assert r.texts() == ["Control overrun 300 ms, 8 total"]     # doubled (>= 6) and 11 s on
+    for _ in range(5):
+        r.step(19)
+        r.step(1, dt=0.3)
+    assert r.texts() == [] and r.fs.stats.overruns == 13        # 13 < 2 x 8
     assert r.fs.stats.max_step_gap_s == pytest.approx(0.5)
 
 
