@@ -153,6 +153,7 @@ class Autopilot:
                                       tlog_path=tlog, health=self.failsafes.health,
                                       signing_state_path=cfg.signing_state_path)
         self.failsafes.gcs_silence_s = self._gcs_silence_s
+        self.failsafes.link_now_s = self.wall.now          # FS_TIMEOUT in real time, as the servo's
 
     def _gcs_silence_s(self) -> float | None:
         """Seconds since the last GCS heartbeat on any link (wall clock), None before any."""

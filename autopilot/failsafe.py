@@ -47,7 +47,12 @@ log = logging.getLogger(__name__)
 LATE_FACTOR = 1.5            # a control step later than this many periods is an overrun
 OVERRUN_HOLD_S = 5.0         # the timing health bit stays bad this long after an overrun [s]
 OVERRUN_TEXT_EVERY_S = 10.0  # overrun STATUSTEXTs at least this far apart [s], and only when the count doubled
-SERVO_REPORT_ONLY = frozenset({"bus_error"})   # fault values that alarm but do not HOLD
+# fault values that alarm but do not HOLD: a bus error (counted, transient), and the servo's
+# own NodeStatus health, which says WARNING for a second after any command gap (the servo's
+# command timeout) and is not one of the faults the issue names (no feedback, stuck,
+# implausible, offline)
+SERVO_REPORT_ONLY = frozenset({"bus_error", "servo_unhealthy"})
+EPISODE_TEXTS_MAX = 20       # overrun episodes said at most this many times (then doubling only)
 REASON = "failsafe"          # ModeManager.mode_reason of the modes set here
 
 
@@ -69,10 +74,11 @@ class FailsafeConfig:
     gcs_enable: Literal["disabled", "enabled", "continue_auto"] = "disabled"
     gcs_timeout_s: float = 5.0           # FS_GCS_TIMEOUT: no GCS heartbeat this long: GCS lost
     action: Literal["none", "rtl", "hold"] = "hold"   # FS_ACTION (Rover: 0 nothing, 1 RTL, 2 hold)
-    # FS_TIMEOUT (Rover: how long a failsafe condition must last before its action): a servo
-    # fault this long -> HOLD (a lost position has FS_NAV_TIMEOUT, a lost GCS FS_GCS_TIMEOUT);
-    # one late Status on a loaded bus must not end a mission
-    timeout_s: float = 1.0
+    # FS_TIMEOUT (Rover: how long a failsafe condition must last before its action, default
+    # 1.5 s): a servo fault this long [s, wall clock, as the servo's own timeouts] -> HOLD (a
+    # lost position has FS_NAV_TIMEOUT, a lost GCS FS_GCS_TIMEOUT); a late Status on a loaded
+    # bus must not end a mission
+    timeout_s: float = 1.5
 
     def __post_init__(self) -> None:
         for name in ("nav_action", "nav_rudder", "nav_resume", "gcs_enable", "action"):
@@ -136,15 +142,20 @@ class Failsafes:
         period_s: the control period [s] (overrun threshold: LATE_FACTOR periods).
         gcs_silence_s: seconds since the last GCS heartbeat on any link, None before any
             (app.py builds it on the wall clock); None here = no GCS failsafe yet.
+        link_now_s: the wall (link) clock's time [s], which times FS_TIMEOUT as the rudder
+            link times its faults (app.py: the wall clock's `now`; in SITL the control clock
+            runs faster); None = the control clock's time.
     """
 
     def __init__(self, cfg: FailsafeConfig, manager: ModeManager, servo: FaultSource | None,
-                 period_s: float, gcs_silence_s: Callable[[], float | None] | None = None) -> None:
+                 period_s: float, gcs_silence_s: Callable[[], float | None] | None = None,
+                 link_now_s: Callable[[], float] | None = None) -> None:
         self.cfg = cfg
         self.manager = manager
         self.servo = servo
         self.period_s = period_s
         self.gcs_silence_s = gcs_silence_s
+        self.link_now_s = link_now_s
         self.stats = FailsafeStats()
         # nav
         self._nav_lost = False
@@ -153,7 +164,7 @@ class Failsafes:
         self._nav_back_s: float | None = None     # position back since (control clock)
         # servo
         self._servo_faults: tuple[str, ...] = ()
-        self._servo_since_s: float | None = None  # acting faults present since (control clock)
+        self._servo_since_s: float | None = None  # acting faults present since (link clock)
         # gcs
         self._gcs_lost = False
         self._gcs_acted = False
@@ -162,6 +173,7 @@ class Failsafes:
         self._last_overrun_s: float | None = None
         self._last_overrun_text_s = -math.inf
         self._overruns_texted = 0
+        self._episodes_texted = 0
         self._now_s = 0.0
 
     # -- the hook ---------------------------------------------------------------------------
@@ -176,7 +188,7 @@ class Failsafes:
         """
         self._now_s = now_s
         self._overrun(now_s)
-        self._servo(now_s)
+        self._servo(self.link_now_s() if self.link_now_s is not None else now_s)
         self._nav(now_s, nav, rudder_applied_rad)
         self._gcs(nav)
 
@@ -204,9 +216,11 @@ class Failsafes:
         # OVERRUN_TEXT_EVERY_S apart: a loop that keeps overrunning (SITL on a loaded machine)
         # must not flood the link
         new_episode = self._last_overrun_s is None or now_s - self._last_overrun_s > OVERRUN_HOLD_S
+        new_episode = new_episode and self._episodes_texted < EPISODE_TEXTS_MAX
         self._last_overrun_s = now_s
         doubled = st.overruns >= 2 * self._overruns_texted
         if new_episode or (doubled and now_s - self._last_overrun_text_s >= OVERRUN_TEXT_EVERY_S):
+            self._episodes_texted += new_episode
             new = st.overruns - self._overruns_texted
             self._last_overrun_text_s, self._overruns_texted = now_s, st.overruns
             log.warning("control loop overrun: step %.0f ms after the last (period %.0f ms); "
@@ -218,12 +232,12 @@ class Failsafes:
         faults = self.servo.faults if self.servo is not None else frozenset()
         return tuple(n for n in _names(faults) if n not in SERVO_REPORT_ONLY)
 
-    def _servo(self, now_s: float) -> None:
+    def _servo(self, link_s: float) -> None:
         faults = self._acting_servo_faults()
         if not faults:
             self._servo_since_s = None
         elif self._servo_since_s is None:
-            self._servo_since_s = now_s
+            self._servo_since_s = link_s
         if faults != self._servo_faults:
             if faults:
                 self.stats.servo_faults += 1
@@ -236,7 +250,7 @@ class Failsafes:
         mgr = self.manager
         # every step, not only at the raise: AUTO asked for while the servo is still faulty
         # is left again, so no controller integrates against a rudder that does not follow
-        lasted = self._servo_since_s is not None and now_s - self._servo_since_s >= self.cfg.timeout_s
+        lasted = self._servo_since_s is not None and link_s - self._servo_since_s >= self.cfg.timeout_s
         if lasted and mgr.armed and mgr.mode.autonomous:
             left = mgr.mode.name
             mgr.failsafe_hold(0.0, REASON)

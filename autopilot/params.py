@@ -107,7 +107,7 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec("FS_ACTION", "failsafe.action", choices=("none", "rtl", "hold"),
               doc="GCS-loss action: 0 nothing, 1 RTL (HOLD if refused), 2 HOLD"),
     ParamSpec("FS_SERVO_TMO", "can_servo.feedback_timeout_s", doc="servo feedback lost after [s]"),
-    ParamSpec("FS_TIMEOUT", "failsafe.timeout_s", doc="a servo fault this long -> HOLD [s]"),
+    ParamSpec("FS_TIMEOUT", "failsafe.timeout_s", doc="a servo fault this long -> HOLD [s, wall]"),
 )
 
 

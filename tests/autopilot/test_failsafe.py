@@ -232,7 +232,24 @@ def test_a_servo_fault_holds_only_once_it_lasted_fs_timeout():
     assert r.mgr.mode.number == AUTO                               # the wait started over
     r.step(3)                                                      # 1.1 s
     assert r.mgr.mode.number == HOLD
-    assert FailsafeConfig().timeout_s == 1.0
+    assert FailsafeConfig().timeout_s == 1.5                      # ArduPilot Rover's default
+
+
+def test_fs_timeout_runs_on_the_link_clock_when_there_is_one():
+    """In SITL the control clock runs 12x real time; the servo's faults are judged in real time."""
+    r = Rig(timeout_s=1.0)
+    link = ManualClock(0.0)
+    r.fs.link_now_s = link.now
+    r.start()
+    r.servo.faults = frozenset({CanServoFault.SERVO_OFFLINE})
+    for _ in range(30):                  # 3 s of control time, 0.25 s of link time
+        link.advance(DT / 12)
+        r.step()
+    assert r.mgr.mode.number == AUTO
+    for _ in range(14):                  # then 0.82 s of link time: 1.07 s in all
+        link.advance(DT / 12 * 7)
+        r.step()
+    assert r.mgr.mode.number == HOLD
 
 
 def test_a_servo_fault_in_manual_alarms_but_leaves_the_pilot_in_control():
@@ -244,11 +261,12 @@ def test_a_servo_fault_in_manual_alarms_but_leaves_the_pilot_in_control():
     assert r.texts() == ["Servo fault: feedback_timeout servo_offline"]
 
 
-def test_a_bus_error_alone_is_reported_but_does_not_hold():
+@pytest.mark.parametrize("fault", [CanServoFault.BUS_ERROR, CanServoFault.SERVO_UNHEALTHY])
+def test_a_bus_error_or_the_servos_own_warning_is_reported_but_does_not_hold(fault):
     r = Rig()
     r.start()
-    r.servo.faults = frozenset({CanServoFault.BUS_ERROR})
-    r.step(5)
+    r.servo.faults = frozenset({fault})
+    r.step(50)
     assert r.mgr.mode.number == AUTO and r.fs.health().servo_ok and r.texts() == []
 
 

@@ -430,8 +430,11 @@ def test_a_stalled_control_loop_is_counted_and_reported(boat_factory):
     assert b.client.wait_until(lambda: b.status(TIMING), 9.0)
     before = b.failsafe_overruns()
     mark = b.mark()
-    b.v.proc.send_signal(signal.SIGSTOP)                         # the loop stalls 0.6 s
-    time.sleep(0.6)
+    # the loop stalls 0.3 s: an overrun, but shorter than the servo's own command timeout
+    # (0.5 s), after which the servo holds and reports WARNING (a servo fault, which is the
+    # servo failsafe's business: a stall of 0.6-0.7 s here was seen to end in HOLD that way)
+    b.v.proc.send_signal(signal.SIGSTOP)
+    time.sleep(0.3)
     b.v.proc.send_signal(signal.SIGCONT)
     assert b.wait_text("Control overrun", 3.0, mark) is not None
     assert not b.status(TIMING)
@@ -442,6 +445,6 @@ def test_a_stalled_control_loop_is_counted_and_reported(boat_factory):
     rc, bad = b.close()
     assert rc == 0 and bad == 0, b.v.log_text()[-3000:]
     stats = b.failsafe_stats()
-    assert stats["overruns"] >= 1 and stats["max_step_gap_s"] >= 0.5
-    row("control loop stalled 0.6 s", overruns=stats["overruns"], max_gap_s=round(stats["max_step_gap_s"], 2),
+    assert stats["overruns"] >= 1 and stats["max_step_gap_s"] >= 0.3
+    row("control loop stalled 0.3 s", overruns=stats["overruns"], max_gap_s=round(stats["max_step_gap_s"], 2),
         out_of_limit=bad, rc=rc)
