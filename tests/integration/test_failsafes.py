@@ -326,7 +326,7 @@ def test_servo_node_gone_alarms_and_holds(boat_factory):
     t_act = time.monotonic() - t_kill
     assert b.wait_mode(HOLD, 2.0) and not b.status(MOTORS)
     t_amidships = b.amidships_after(t_kill)
-    assert t_amidships is not None and t_amidships < 3.0, t_amidships   # 0.5 s no feedback + FS_TIMEOUT 1 s
+    assert t_amidships is not None and t_amidships < 3.5, t_amidships   # 0.5 s no feedback + FS_TIMEOUT 1.5 s
     mark = b.mark()
     b.node = servo_node(b.group, b.v.can_port)                    # the servo comes back
     assert b.wait_text("Servo fault cleared", 8.0, mark) is not None
