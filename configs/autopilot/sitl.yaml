@@ -37,7 +37,7 @@ logs_dir: out/sitl/logs
 #   gcs_enable: disabled        # FS_GCS_ENABLE: GCS loss continues; enabled / continue_auto -> FS_ACTION
 #   gcs_timeout_s: 5.0          # FS_GCS_TIMEOUT
 #   action: hold                # FS_ACTION: hold, rtl or none
-#   timeout_s: 1.0              # FS_TIMEOUT: a servo fault this long -> HOLD
+#   timeout_s: 1.5              # FS_TIMEOUT: a servo fault this long [s, wall] -> HOLD
 # MAVLink 2 signing (docs/mavlink.md "Signing"); the same passphrase in the ground station:
 # mavlink:
 #   signing: {key_file: out/sitl/signing.key, required: true}
