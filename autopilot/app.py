@@ -16,6 +16,8 @@ its fault handling (gap re-seed, fault -> HOLD, non-finite demand -> amidships, 
 and its one hook for the failsafes (autopilot/failsafe.py: nav, servo, GCS, overrun).
 
 Shutdown on SIGINT/SIGTERM: rudder amidships first (sent on the bus), then close links.
+An unexpected exception goes through the crash guard (autopilot/guard.py): logged and
+counted, rudder amidships until the servo confirms it, then exit status 70.
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -35,6 +38,7 @@ from autopilot.config import AutopilotConfig, config_from_mapping
 from autopilot.configio import ConfigError, load_yaml, parse_sets, replace_dotted
 from autopilot.control.path_controller import PathController
 from autopilot.failsafe import Failsafes, FaultSource
+from autopilot.guard import Notifier, previous_crashes, run_guarded
 from autopilot.links.can_bus import CanBusError, open_bus
 from autopilot.links.can_servo import CanServoAdapter
 from autopilot.links.mavlink_nav import MavlinkNavSource
@@ -43,7 +47,7 @@ from autopilot.links.nav import NavSource
 from autopilot.links.nmea import NmeaNavSource
 from autopilot.mission import MissionStore
 from autopilot.modes.auto import Auto
-from autopilot.modes.base import SEV_INFO, Mode, ModeContext
+from autopilot.modes.base import SEV_CRITICAL, SEV_INFO, SEV_WARNING, Mode, ModeContext
 from autopilot.modes.goto import Guided, Rtl
 from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
@@ -61,15 +65,18 @@ def rate_table(cfg: AutopilotConfig) -> tuple[tuple[str, float], ...]:
         ("read_links", 200.0),                           # nav input + GCS links + telemetry due
         ("can_servo", 100.0),                            # drain feedback, send due command
         ("control", 1.0 / cfg.controller.sample_s),      # mode step (control clock)
+        ("watch", 10.0),                                 # stopped control clock, alarms (wall clock)
     )
 
 
 def nav_factories() -> dict[str, Callable[..., NavSource]]:
     """Nav sources by `nav.source` (docs/mavlink.md, docs/nmea.md)."""
-    def mavlink(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
-        return MavlinkNavSource(cfg.nav, clock, observe, own_sysid=cfg.mavlink.sysid)
+    def mavlink(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None,
+                wall: Clock | None = None) -> NavSource:
+        return MavlinkNavSource(cfg.nav, clock, observe, own_sysid=cfg.mavlink.sysid, wall_clock=wall)
 
-    def nmea(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None) -> NavSource:
+    def nmea(cfg: AutopilotConfig, clock: Clock, observe: Callable[[float], None] | None,
+             wall: Clock | None = None) -> NavSource:
         if observe is not None:
             raise ConfigError("nav.clock: sim needs nav.source: mavlink (NMEA carries no simulator "
                               "time); use nav.clock: monotonic with nav.source: nmea")
@@ -120,9 +127,11 @@ def build_control(cfg: AutopilotConfig, mission: MissionStore, nav: NavInput, se
 class Autopilot:
     """All the parts, built from one config; `run()` is the loop."""
 
-    def __init__(self, cfg: AutopilotConfig, wall_clock: Clock | None = None) -> None:
+    def __init__(self, cfg: AutopilotConfig, wall_clock: Clock | None = None,
+                 notify_socket: str | None = None) -> None:
         self.cfg = cfg
         self.wall = wall_clock or MonotonicClock()
+        self.notifier = Notifier(notify_socket, self.wall)      # systemd keep-alive (guard.py)
         if cfg.nav.clock == "sim":
             sim = SimFollowerClock()
             self.control_clock: Clock = sim
@@ -141,12 +150,19 @@ class Autopilot:
         self.cfg = cfg
         self.mission = MissionStore(cfg.mission_path, cfg.mavlink.max_mission_items)
         self.mission.load()
-        self.nav = nav_factories()[cfg.nav.source](cfg, self.control_clock, observe)
+        self.nav = nav_factories()[cfg.nav.source](cfg, self.control_clock, observe, self.wall)
+        self._watched_control_s: float | None = None
+        self._alarmed_faults: frozenset = frozenset()
+        self._observer_resets = 0
+        self.observer_resets_total = 0          # heading observer re-seeds (envelope), all time
         self.bus = open_bus(cfg.can)
-        self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall)
+        # the servo's feedback is judged in the time its motion is physical in (SITL: simulator time)
+        self.servo = CanServoAdapter(self.bus, cfg.can_servo, cfg.controller.rudder, self.wall,
+                                     servo_clock=self.control_clock)
         part = build_control(cfg, self.mission, self.nav, self.servo, self.control_clock)
         self.controller, self.ctx, self.manager = part.controller, part.ctx, part.manager
         self.rudder, self.control_task, self.failsafes = part.rudder, part.task, part.failsafes
+        self.control_task.after_step = self.notifier.keep_alive   # a loop that stops stepping is restarted
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
         self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
@@ -186,9 +202,36 @@ class Autopilot:
             self.ctx.text(SEV_INFO, "Home set from first fix")
         self.vehicle.service()
 
+    def watch(self) -> None:
+        """On the wall clock: step control while the control clock stands still without a
+        position, and raise the alarms of new servo faults and observer re-seeds.
+
+        With `nav.clock: sim` the control clock is the simulator's time, which stops when the
+        simulator dies: the control task would never run again and the rudder would keep its
+        last demand. The nav source judges liveness on the wall clock as well, so here it says
+        "no position" and the step (dt = 0) puts the rudder amidships with a STATUSTEXT, as any
+        position loss does (issue 9, defect 5). On the boat both clocks are one.
+        """
+        if self.control_clock is not self.wall:
+            now = self.control_clock.now()
+            if now == self._watched_control_s and self.nav.latest(now) is None:
+                self.control_task.step()
+            self._watched_control_s = now
+        for fault in sorted(self.servo.faults - self._alarmed_faults, key=lambda f: f.value):
+            self.ctx.text(SEV_CRITICAL, f"Servo fault: {fault.value}")      # (the adapter logs it)
+        self._alarmed_faults = self.servo.faults
+        resets = getattr(getattr(self.controller.heading, "observer", None), "envelope_resets", 0)
+        if resets != self._observer_resets:
+            if resets > self._observer_resets:          # (a PARAM_SET rebuilds the observer at 0)
+                self.observer_resets_total += resets - self._observer_resets
+                self.ctx.text(SEV_WARNING, f"Observer out of envelope: re-seeded ({self.observer_resets_total})")
+                log.warning("heading observer left its envelope: re-seeded (%d so far)",
+                            self.observer_resets_total)
+            self._observer_resets = resets
+
     def can_servo(self) -> None:
         self.servo.service(self.wall.now())
-        self.rudder.observe(self.servo.feedback, healthy=not self.servo.faults)
+        self.rudder.observe(self.servo.control_feedback, healthy=not self.servo.faults)
 
     # -- loop ----------------------------------------------------------------------------
     def stop(self, *_args: Any) -> None:
@@ -200,18 +243,28 @@ class Autopilot:
             "read_links": (self.read_links, self.wall),
             "can_servo": (self.can_servo, self.wall),
             "control": (self.control_task.step, self.control_clock),
+            "watch": (self.watch, self.wall),
         }
         return Scheduler([Task(name, hz, work[name][1], work[name][0]) for name, hz in rate_table(self.cfg)],
                          idle_clock=self.wall)
 
-    def run(self) -> None:
-        """Run the tasks at their rates until stop(); then shut down cleanly."""
+    def loop(self) -> None:
+        """Run the tasks at their rates until stop() (exceptions propagate: autopilot/guard.py)."""
         sched = self.scheduler()
         self.ctx.text(SEV_INFO, "Autopilot started")
+        crashes = previous_crashes(self.cfg.state_dir)
+        if crashes:
+            log.warning("%d crash(es) recorded in %s/crashes.json", crashes, self.cfg.state_dir)
+            self.ctx.text(SEV_WARNING, f"Restarted after a crash ({crashes} so far)")
+        self.notifier.notify("READY=1")
+        while not self._stop:
+            sched.run_due()
+            sched.idle()
+
+    def run(self) -> None:
+        """Run the tasks at their rates until stop(); then shut down cleanly."""
         try:
-            while not self._stop:
-                sched.run_due()
-                sched.idle()
+            self.loop()
         finally:
             self.shutdown()
 
@@ -232,7 +285,7 @@ class Autopilot:
                 self.wall.sleep_until(self.wall.now() + 0.02)
         except Exception:   # noqa: BLE001  (closing must go on whatever happened)
             log.exception("rudder amidships at shutdown")
-        for close in (self.vehicle.close, self.nav.close, self.servo.close):
+        for close in (self.vehicle.close, self.nav.close, self.servo.close, self.notifier.close):
             try:
                 close()
             except Exception:   # noqa: BLE001
@@ -254,19 +307,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config value, e.g. --set mavlink.sysid=2")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--sd-notify", action="store_true",
+                   help="send READY=1 and WATCHDOG=1 to systemd's $NOTIFY_SOCKET (Type=notify units)")
     args = p.parse_args(argv)
     logging.basicConfig(level=getattr(logging, args.log_level.upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         cfg = build_config(args.config, args.set)
-        app = Autopilot(cfg)
+        # the one environment read: systemd's notification socket, only when asked to (--sd-notify)
+        app = Autopilot(cfg, notify_socket=os.environ.get("NOTIFY_SOCKET") if args.sd_notify else None)
     except (ConfigError, CanBusError) as err:
         print(f"autopilot: {err}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, app.stop)
     signal.signal(signal.SIGTERM, app.stop)
-    app.run()
-    return 0
+    return run_guarded(app, cfg.controller.rudder)      # an unexpected exception: EXIT_CRASH
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ it makes is one a ground station could have made:
                position or heading missing, stale or      (FS_EKF_ACTION, FS_NAV_RUDDER); back to the
                rejected)                                  mode it left when asked, or by itself once
                                                           the position is back (FS_NAV_RESUME)
-    servo      the rudder link's faults (CanServoAdapter: alarm to the GCS at once; HOLD in
+    servo      the rudder link's faults (CanServoAdapter: (the alarm is app.Autopilot.watch's); HOLD in
                no feedback, stuck, implausible, offline)  AUTO/GUIDED/RTL once the fault lasted
                                                           FS_TIMEOUT, so no controller integrates
                                                           against a rudder that does not move
@@ -240,9 +240,11 @@ class Failsafes:
             self._servo_since_s = link_s
         if faults != self._servo_faults:
             if faults:
+                # the alarm itself ("Servo fault: <name>", every fault, on the wall clock even
+                # when the control clock stands still) is app.Autopilot.watch's
                 self.stats.servo_faults += 1
-                log.error("servo failsafe: %s", ", ".join(faults))
-                self.manager.ctx.text(SEV_CRITICAL, f"Servo fault: {' '.join(faults)}")
+                log.error("servo failsafe: %s (HOLD in an autonomous mode after %.1f s)",
+                          ", ".join(faults), self.cfg.timeout_s)
             else:
                 log.warning("servo failsafe cleared (mode %s)", self.manager.mode.name)
                 self.manager.ctx.text(SEV_INFO, "Servo fault cleared")

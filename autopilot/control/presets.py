@@ -13,6 +13,7 @@ from autopilot.configio import deep_merge  # noqa: F401  (path_controller takes 
 PAPER: dict[str, Any] = {
     "guidance": {
         "law": "backstepping",
+        "track": "polyline",            # the paper steers to the legs of the polyline
         "amplitude_deg": 45.0,          # c1 = pi/4
         "gain_per_m": 0.003,            # c0 = 0.003
         "weight_present": 1.0,          # P
@@ -46,16 +47,32 @@ DEFAULT: dict[str, Any] = {
     # Tuned on the calibrated Yupeng model with the scan of docs/results.md ("Tuning").
     "guidance": {
         "law": "backstepping",
+        "track": "planned",             # legs joined by turns the ship can sail (docs)
+        "turn_design_speed_mps": 7.2,   # K, T below were identified at 7.2 m/s
+        "turn_drift_m": 74.0,           # steady turns: drift 5.6 deg at R 776 m ... 8.9 at 455 m
         "amplitude_deg": 45.0,
         "gain_per_m": 0.001,            # guidance slower than the heading loop (see docs)
         "weight_present": 1.0,
-        "weight_future": 0.1,
+        # Q = 0.05 (W = P + n Q = 3): with 0.1 a large error (the paper's 100 m start) runs
+        # into a rudder-saturated limit cycle on the planned track (docs/results.md)
+        "weight_future": 0.05,
         "prediction_steps": 40,
         "prediction_step_s": 1.75,      # 70 s horizon, about 2.6 L at 7 m/s
         "prediction_mode": "leg_aware",
+        "prediction_rudder": "planned",
         "switching": "either",
-        "acceptance_radius_m": 650.0,   # about 3.4 L wheel-over distance
-        "sideslip_filter_s": 30.0,
+        "acceptance_radius_m": 650.0,   # about 3.4 L wheel-over distance (polyline only)
+        # the turn's drift angle is fed forward, so the filter follows only current and
+        # wind: 15 s (the polyline variant used 30 s, see guidance.track below)
+        "sideslip_filter_s": 15.0,
+        # Turns (docs/controller.md, "Planned track"): on the paper's disturbances the wave
+        # drift moment alone takes 7-13 deg of starboard rudder on straights (up to 21), so
+        # the turns ask at most 12 deg (16 at the least radius): design radius 1432 m
+        # (6 deg on the arc), least 859 m (10 deg).
+        "turn_arc_rudder_deg": 6.0,
+        "turn_peak_rudder_deg": 12.0,
+        "turn_least_arc_rudder_deg": 10.0,
+        "turn_least_peak_rudder_deg": 16.0,
         # ILOS baseline (guidance.law: ilos), tuned by the scan in docs/results.md
         "ilos_lookahead_m": 600.0,
         "ilos_integral_gain": 2.5,

@@ -48,6 +48,12 @@ class Segment:
 MIN_LEG_M = 1.0     # shorter legs are degenerate for the guidance (Path refuses them)
 
 
+def _inside(wp: Waypoint, nav: NavState) -> bool:
+    """The boat is on wp (< MIN_LEG_M) or inside its own acceptance circle."""
+    d = math.hypot(wp.north_m - nav.north_m, wp.east_m - nav.east_m)
+    return d < MIN_LEG_M or (wp.acceptance_m is not None and d <= wp.acceptance_m)
+
+
 def build_segment(items: tuple[MissionItem, ...], start_seq: int, frame: LocalFrame,
                   home_local: tuple[float, float] | None) -> Segment:
     """Cut the mission into the segment that starts at start_seq (see module doc)."""
@@ -71,6 +77,34 @@ def build_segment(items: tuple[MissionItem, ...], start_seq: int, frame: LocalFr
         else:
             seg.skipped.append(seq)
     return seg
+
+
+def warning_texts(warnings, seqs: list[int], offset: int) -> list[str]:
+    """STATUSTEXTs of the planned track's warnings; path index i is seqs[i - offset]."""
+    out = []
+    for w in warnings:
+        i = w.index - offset
+        out.append(w.text(f"WP{seqs[i]}" if 0 <= i < len(seqs) else None))
+    return out
+
+
+def upload_warnings(ctx, items: tuple[MissionItem, ...], nav: NavState | None) -> list[str]:
+    """What AUTO would warn about this mission's turns, said at upload (STATUSTEXTs).
+
+    The path starts at the boat (or, without a position, at the first waypoint), as AUTO's.
+    """
+    if ctx.frame is None:
+        return []
+    seg = build_segment(items, 1, ctx.frame, ctx.home_local())
+    start = [Waypoint(nav.north_m, nav.east_m)] if nav is not None else []
+    path = start + seg.waypoints
+    if len(path) < 2:
+        return []
+    try:
+        warnings = ctx.controller.check_path(path)
+    except ValueError:            # a repeated point: AUTO drops it at entry
+        return []
+    return warning_texts(warnings, seg.seqs, len(start))
 
 
 class Auto(Mode):
@@ -100,9 +134,11 @@ class Auto(Mode):
             return False
         for seq in seg.skipped:
             ctx.text(SEV_WARNING, f"Skipping unsupported mission item {seq}")
-        # the boat may sit on the first waypoint (e.g. resumed after a restart there)
-        while seg.waypoints and math.hypot(seg.waypoints[0].north_m - nav.north_m,
-                                           seg.waypoints[0].east_m - nav.east_m) < MIN_LEG_M:
+        # the boat may sit on the first waypoint (e.g. resumed after a restart there), or
+        # inside its own acceptance circle: reached now; the path then starts at it
+        start: Waypoint | None = None
+        while seg.waypoints and _inside(seg.waypoints[0], nav):
+            start = seg.waypoints[0]
             seq, merged, _do = seg.pop_front()
             for s in [seq] + merged:
                 ctx.reached(s)
@@ -113,8 +149,16 @@ class Auto(Mode):
             self.refusal = "AUTO: mission already complete"
             return False
         self._seg = seg
-        path = [Waypoint(nav.north_m, nav.east_m)] + seg.waypoints
-        ctx.controller.set_path(path, active_index=1)
+        if start is None or math.hypot(start.north_m - seg.waypoints[0].north_m,
+                                       start.east_m - seg.waypoints[0].east_m) < MIN_LEG_M:
+            start = Waypoint(nav.north_m, nav.east_m)
+            heading = nav.heading_rad    # a planned track turns from it onto the first leg
+        else:
+            heading = None               # the first leg runs from the waypoint reached
+        path = [Waypoint(start.north_m, start.east_m)] + seg.waypoints
+        warnings = ctx.controller.set_path(path, active_index=1, start_heading_rad=heading)
+        for text in warning_texts(warnings or (), seg.seqs, 1):
+            ctx.text(SEV_WARNING, text)
         ctx.controller.reset(nav, ctx.rudder_applied_rad)
         self._activate(1)
         return True

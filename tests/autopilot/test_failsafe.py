@@ -26,6 +26,7 @@ from autopilot.types import NavState
 ORIGIN = (59.9, 10.7)
 FRAME = LocalFrame(*ORIGIN)
 DT = 0.1                      # controller.sample_s default
+FS_TEXTS = ("Failsafe", "No position", "Nav back", "GCS", "Servo", "Control overrun")
 
 
 def waypoint(north_m: float, east_m: float) -> MissionItem:
@@ -87,7 +88,8 @@ class Rig:
         self.texts()
 
     def texts(self) -> list[str]:
-        return [p[1] for kind, p in self.mgr.drain_events() if kind == "text"]
+        """The failsafes' STATUSTEXTs queued since the last call (the modes' own are left out)."""
+        return [p[1] for kind, p in self.mgr.drain_events() if kind == "text" and p[1].startswith(FS_TEXTS)]
 
 
 # -- nav loss -------------------------------------------------------------------------------------
@@ -201,7 +203,7 @@ def test_a_servo_fault_in_auto_alarms_holds_and_the_controller_stops_integrating
     r.servo.faults = frozenset({CanServoFault.TRACKING_ERROR})
     r.step()
     assert r.mgr.mode.number == HOLD and r.servo.sent[-1] == 0.0
-    assert r.texts() == ["Servo fault: tracking_error", "Failsafe: servo, AUTO -> HOLD"]
+    assert r.texts() == ["Failsafe: servo, AUTO -> HOLD"]      # ("Servo fault: ..." is app.watch's)
     est = r.part.controller.heading.observer.estimate
     r.part.rudder.feedback_rad = math.radians(30.0)      # a rudder that no longer follows
     r.step(50)
@@ -221,9 +223,7 @@ def test_a_servo_fault_holds_only_once_it_lasted_fs_timeout():
     r = Rig(timeout_s=1.0)
     r.start()
     r.servo.faults = frozenset({CanServoFault.FEEDBACK_TIMEOUT})
-    r.step()
-    assert r.texts() == ["Servo fault: feedback_timeout"]          # the alarm at once
-    r.step(8)
+    r.step(9)
     assert r.mgr.mode.number == AUTO
     r.servo.faults = frozenset()                                   # a blip: cleared within FS_TIMEOUT
     r.step()
@@ -252,13 +252,12 @@ def test_fs_timeout_runs_on_the_link_clock_when_there_is_one():
     assert r.mgr.mode.number == HOLD
 
 
-def test_a_servo_fault_in_manual_alarms_but_leaves_the_pilot_in_control():
+def test_a_servo_fault_in_manual_leaves_the_pilot_in_control():
     r = Rig()
     r.start(MANUAL)
     r.servo.faults = frozenset({CanServoFault.FEEDBACK_TIMEOUT, CanServoFault.SERVO_OFFLINE})
-    r.step()
-    assert r.mgr.mode.number == MANUAL
-    assert r.texts() == ["Servo fault: feedback_timeout servo_offline"]
+    r.step(20)
+    assert r.mgr.mode.number == MANUAL and r.texts() == [] and not r.fs.health().servo_ok
 
 
 @pytest.mark.parametrize("fault", [CanServoFault.BUS_ERROR, CanServoFault.SERVO_UNHEALTHY])

@@ -15,6 +15,7 @@ from typing import Any, Callable, Iterator, Mapping
 
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
+from autopilot.links.mavlink.datagram import bind_exclusively, per_datagram
 from autopilot.links.mavlink.signing import Signing, SigningConfig
 from autopilot.links.mavlink.tlog import TlogWriter
 from autopilot.mavlink_wire import DIALECT_NAME, mavutil
@@ -86,7 +87,8 @@ Dispatch = Mapping[int, Handler]               # message id -> handler
 
 
 def connect(url: str, sysid: int) -> Any:
-    """Open one pymavlink connection as our system/component (MAVLink 2, our dialect).
+    """Open one pymavlink connection as our system/component (MAVLink 2, our dialect);
+    UDP ones parse each datagram on its own and listen on a port of their own (datagram.py).
 
     Raises:
         ConfigError: the connection string cannot be opened.
@@ -96,8 +98,9 @@ def connect(url: str, sysid: int) -> Any:
         if "," in url and not url.startswith(("udp", "tcp")):     # /dev/ttyX,57600
             url, baud = url.split(",", 1)
             kw["baud"] = int(baud)
-        return mavutil.mavlink_connection(url, source_system=sysid, source_component=COMPONENT_ID,
+        conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=COMPONENT_ID,
                                           dialect=DIALECT_NAME, autoreconnect=True, **kw)
+        return per_datagram(bind_exclusively(conn, url))
     except (OSError, ValueError) as err:
         raise ConfigError(f"mavlink link {url!r}: {err}") from err
 
@@ -145,7 +148,7 @@ class LinkSet:
             else:
                 link.conn.mav.send(msg)
             link.stats.tx += 1
-        except (OSError, ValueError, struct.error) as err:
+        except (OSError, ValueError, ArithmeticError, struct.error) as err:   # OverflowError: a float32 field
             link.stats.send_errors += 1
             log.debug("send on %s failed: %s", link.url, err)
             return

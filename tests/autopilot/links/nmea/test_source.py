@@ -153,14 +153,18 @@ def test_rtk_log_keeps_eight_decimals_of_minutes(data_dir):
     src.feed(body, 0.0)
     assert src.last_fix == pytest.approx((deg_min(41, 34.50180366), -deg_min(93, 45.03586734)), abs=1e-12)
     assert src.variation_deg == pytest.approx(11.5982)
-    assert src.latest(0.0) is None and src.status == "missing" and "no valid heading" in src.why
+    nav = src.latest(0.0)                           # position flows without a heading
+    assert nav is not None and nav.heading_kind == "none" and not nav.has_heading
+    assert src.status == "missing" and "no valid heading" in src.why
 
 
 def test_humminbird_has_position_but_no_heading(data_dir):
     body, _ = log_body(data_dir / "humminbird-M37.log")
     src = make()
     src.feed(body, 0.0)
-    assert src.latest(0.0) is None and src.why == "no valid heading yet"
+    # issue 9, defect 6: a GPS without heading gave no position at all (3 of 5 receiver logs)
+    nav = src.latest(0.0)
+    assert nav is not None and nav.heading_kind == "none" and src.why == "no valid heading yet"
     assert src.last_fix == pytest.approx((deg_min(44, 26.1219), -deg_min(71, 40.4965)))
     assert src.variation_deg == pytest.approx(-15.8)           # 15.8 W from RMC
 
@@ -183,7 +187,8 @@ def test_coldboot_gives_no_position_after_the_reboot(data_dir):
     src.feed(body, 0.0)
     # the last valid fix was before the reboot; everything since says "no fix"
     assert src.last_fix == pytest.approx((deg_min(48, 8.9993), deg_min(11, 35.0798)))
-    assert src.latest(0.0) is None           # no heading in this file
+    assert not src.latest(0.0).has_heading   # no heading in this file; the fix is 0 s old here
+    assert src.latest(3.1) is None           # and stale after position_max_age_s
     assert src._invalid["position"][1] in ("GGA quality 0", "RMC status V", "GLL status V")
 
 
@@ -194,7 +199,7 @@ def test_navstate_needs_fresh_position_and_heading_with_receipt_stamps():
                origin_lon_deg=-8.0)
     assert src.latest(10.0) is None and src.status == "missing"
     src.feed(lines(RMC))                                   # stamped with clock.now() = 10.0
-    assert src.latest(10.0) is None and src.why == "no valid heading yet"
+    assert src.latest(10.0).heading_kind == "none" and src.why == "no valid heading yet"
     clock.advance(0.2)
     src.feed(lines(HDT))
     nav = src.latest(clock.now())
@@ -205,11 +210,11 @@ def test_navstate_needs_fresh_position_and_heading_with_receipt_stamps():
     assert nav.sog_mps == pytest.approx(10.0 * KNOT_MPS) and math.degrees(nav.cog_rad) == pytest.approx(45.0)
     assert nav.yaw_rate_rad_s is None
     assert src.latest(clock.now()) is nav                  # nothing new: same object
-    # heading goes stale after 0.5 s: no NavState, the reason names it, counted once
-    assert src.latest(10.71) is None and src.status == "stale"
+    # heading goes stale after 0.5 s: position only, the reason names it, counted once
+    assert src.latest(10.71).heading_kind == "none" and src.status == "stale"
     assert src.why.startswith("heading stale (0.5 s old")
-    assert src.latest(10.8) is None
-    assert (src.stats.heading_stale, src.stats.stale_events) == (1, 1)
+    assert not src.latest(10.8).has_heading
+    assert (src.stats.heading_stale, src.stats.stale_events) == (1, 0)
     # heading back, then position stale after 3 s
     clock.advance(1.0)
     src.feed(lines(HDT))
@@ -217,7 +222,7 @@ def test_navstate_needs_fresh_position_and_heading_with_receipt_stamps():
     clock.advance(2.0)
     src.feed(lines(HDT))
     assert src.latest(13.2) is None and src.why.startswith("position stale (3.2 s old")
-    assert (src.stats.position_stale, src.stats.stale_events) == (1, 2)
+    assert (src.stats.position_stale, src.stats.stale_events) == (1, 1)
 
 
 def test_invalid_sentences_update_nothing_but_say_why():
@@ -288,9 +293,53 @@ def test_origin_is_the_first_fix_when_not_configured():
     assert src.frame is None
     src.feed(lines(GGA, HDT), 0.0)
     assert src.frame is not None and (src.frame.lat0_deg, src.frame.lon0_deg) == (50.0, -8.0)
-    src.feed(lines(nmea("GPGGA,120001,5000.0540,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,"), HDT), 0.0)
-    nav = src.latest(0.0)
+    src.feed(lines(nmea("GPGGA,120011,5000.0540,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,"), HDT), 10.0)
+    nav = src.latest(10.0)                        # 100 m in 10 s: plausible
     assert nav.north_m == pytest.approx(100.1, abs=0.5) and abs(nav.east_m) < 0.01
+
+
+# --- plausibility gates (issue 9, defects 1 and 7) ------------------------------------------
+def test_huge_speed_is_rejected_and_counted():
+    # `$GPVTG,45.0,T,,M,1e308,N,,K,A*53` killed the process in the GLOBAL_POSITION_INT encoder
+    src = make()
+    src.feed(lines(GGA, HDT, "$GPVTG,45.0,T,,M,1e308,N,,K,A*53", nmea("GPVTG,45.0,T,,M,1000.0,N,,K,A")), 0.0)
+    assert src.stats.rejected_by == {"speed": 2} and src.stats.rejected == 2
+    nav = src.latest(0.0)
+    assert nav is not None and nav.sog_mps == 0.0          # no velocity taken
+    src.feed(lines(nmea("GPVTG,45.0,T,,M,10.0,N,,K,A")), 0.0)
+    assert src.latest(0.0).sog_mps == pytest.approx(10.0 * KNOT_MPS)
+
+
+def test_huge_rate_of_turn_is_rejected():
+    src = make()
+    src.feed(lines(GGA, HDT, nmea("HEROT,1e308,A"), nmea("HEROT,-3000.0,A"), nmea("HEROT,-30.0,A")), 0.0)
+    assert src.stats.rejected_by == {"yaw rate": 2}
+    assert src.latest(0.0).yaw_rate_rad_s == pytest.approx(math.radians(-0.5))
+
+
+def test_a_position_jump_is_rejected_until_it_is_reachable():
+    # thousands of km were accepted and three waypoints "reached" within 0.2 s
+    src = make(max_speed_mps=10.0, jump_margin_m=20.0)
+    src.feed(lines(GGA, HDT), 0.0)
+    far = nmea("GPGGA,120001,5010.0000,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,")   # 18.5 km north
+    src.feed(lines(far, HDT), 1.0)
+    assert src.stats.rejected_by == {"jump": 1}
+    assert src.latest(1.0).north_m == pytest.approx(0.0, abs=1e-6)   # the old fix, still fresh
+    near = nmea("GPGGA,120002,5000.0054,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,")  # 10 m
+    src.feed(lines(near, HDT), 2.0)
+    assert src.latest(2.0).north_m == pytest.approx(10.0, abs=0.1)
+    src.feed(lines(far, HDT), 2000.0)           # 18.5 km in ~2000 s at 10 m/s: reachable
+    assert src.latest(2000.0).north_m == pytest.approx(18_530.0, abs=20.0)
+    assert src.stats.rejected == 1
+
+
+def test_a_position_beyond_the_range_is_rejected():
+    src = make(origin_lat_deg=50.0, origin_lon_deg=-8.0, max_range_m=10_000.0, max_speed_mps=100.0)
+    far = nmea("GPGGA,120001,5010.0000,N,00800.0000,W,1,08,1.0,0.0,M,0.0,M,,")   # 18.5 km
+    src.feed(lines(far, HDT), 0.0)
+    assert src.stats.rejected_by == {"range": 1} and src.latest(0.0) is None
+    src.feed(lines(GGA, HDT), 0.0)
+    assert src.latest(0.0) is not None
 
 
 # --- bad input never raises and is counted ------------------------------------------------
@@ -369,3 +418,59 @@ def test_missing_checksum_accepted_only_when_configured():
     src = make(require_checksum=False)
     src.feed(b"$GPHDT,274.07,T\r\n", 0.0)
     assert src.stats.accepted == 1 and src.stats.missing_checksum_accepted == 1
+
+
+def test_course_over_ground_stands_in_for_heading_when_configured():
+    src = make(heading_from_cog_min_sog_mps=2.0)
+    slow = nmea("GPRMC,120000,A,5000.0000,N,00800.0000,W,2.0,45.0,010125,,,A")      # 1.03 m/s
+    src.feed(lines(slow), 0.0)
+    assert src.latest(0.0).heading_kind == "none"          # too slow: COG is noise
+    src.feed(lines(RMC), 0.1)                                # 10 kn, COG 45
+    nav = src.latest(0.1)
+    assert nav.heading_kind == "cog" and math.degrees(nav.heading_rad) == pytest.approx(45.0)
+    assert src.heading_source == "COG (GPRMC)"
+    src.feed(lines(HDT), 0.2)                                # a heading sensor wins
+    nav = src.latest(0.2)
+    assert nav.heading_kind == "true" and math.degrees(nav.heading_rad) == pytest.approx(90.0)
+
+
+def test_heading_from_a_second_input(tmp_path):
+    import socket
+    from nmea_helpers import opened, poll
+    src = opened(url="udpin:127.0.0.1:0", extra_urls=("udpin:127.0.0.1:0",))
+    try:
+        gps_port = src.transport.address[1]
+        compass_port = src._extra[0][0].address[1]
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(lines(GGA), ("127.0.0.1", gps_port))
+        tx.sendto(lines(HDT), ("127.0.0.1", compass_port))
+        tx.close()
+        assert poll(src, lambda: src.stats.accepted == 2)
+        nav = src.latest(0.0)
+        assert nav.heading_kind == "true" and math.degrees(nav.heading_rad) == pytest.approx(90.0)
+    finally:
+        src.close()
+
+
+def test_heading_from_mavlink_attitude():
+    import socket
+    from nmea_helpers import opened, poll
+
+    from autopilot.mavlink_wire import dialect as M
+    src = opened(url="udpin:127.0.0.1:0", heading_mavlink_url="udpin:127.0.0.1:0")
+    try:
+        att_port = src.attitude._conn.port.getsockname()[1]
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mav = M.MAVLink(None, srcSystem=250, srcComponent=1)
+        tx.sendto(lines(GGA), ("127.0.0.1", src.transport.address[1]))
+        tx.sendto(M.MAVLink_attitude_message(0, 0.0, 0.0, math.radians(-30.0), 0.0, 0.0, 0.0).pack(mav),
+                  ("127.0.0.1", att_port))
+        tx.sendto(M.MAVLink_attitude_message(0, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0).pack(mav), ("127.0.0.1", att_port))
+        tx.close()
+        assert poll(src, lambda: src.stats.received == 3)
+        nav = src.latest(0.0)
+        assert nav.heading_kind == "true" and math.degrees(nav.heading_rad) == pytest.approx(330.0)
+        assert src.heading_source == "ATTITUDE"
+        assert src.stats.accepted_by == {"GGA": 1, "ATTITUDE": 1} and src.stats.rejected_by == {"ATTITUDE invalid": 1}
+    finally:
+        src.close()
