@@ -433,7 +433,12 @@ class CanServoAdapter:
             return f"beyond the {lim.angle_max_deg:g} deg limit"
         fb = self._feedback
         t = self._servo_clock.now() if self._servo_clock is not None else now_s
-        if fb is not None and self._last_plausible_servo_s is not None:
+        # a servo clock of its own that has not moved since the last plausible Status (SITL: the
+        # control clock follows the simulator's position frames, and Status arrives between
+        # them) cannot time the motion: judging it with dt = 0 called a real servo 'faster than
+        # it can' (seen at the start of SITL runs); the angle limit above still applies
+        standing = self._servo_clock is not None and t == self._last_plausible_servo_s
+        if fb is not None and self._last_plausible_servo_s is not None and not standing:
             dt = max(t - self._last_plausible_servo_s, 0.0)
             allowed = cfg.feedback_rate_factor * lim.rate_max_rad_s * dt + math.radians(cfg.feedback_jump_margin_deg)
             if abs(angle_rad - fb.angle_rad) > allowed:

@@ -34,7 +34,7 @@ def can_stats_from_log(text: str) -> dict:
 
 
 def test_unfinished_status_transfer_does_not_kill_the_process(tmp_path):
-    v = VehicleProcess(tmp_path)
+    v = VehicleProcess(tmp_path, servo=False)      # the test is the servo node id 20 here
     group = f"ff01::6472:6f6e:{v.can_port:x}"
     v.extra = {"nav": {"clock": "monotonic"},
                "can": {"channel": group, "port": v.can_port, "hop_limit": 0}}

@@ -531,3 +531,28 @@ def test_a_real_servo_is_never_implausible(rig):
     st = rig.adapter.stats
     assert st.rx_status_implausible == 0 and st.rx_status > 1000
     assert not rig.adapter.faults
+
+
+def test_a_servo_clock_standing_still_does_not_make_a_real_servo_implausible(channel):
+    """SITL: the servo clock is the control clock, which follows the simulator's frames; while
+    the simulator holds its time (before the start) the servo node still answers and turns,
+    so Status after Status arrives with no servo time between them. A real servo turning at
+    its rate must pass (it was 'moved 1.5 deg in 0.000 s, faster than the servo': seen at the
+    start of SITL runs, and with the servo failsafe that meant HOLD)."""
+    servo_clock = ManualClock()                  # held: never moves here
+    r = Rig(channel)
+    r.adapter.close()
+    r.adapter = CanServoAdapter(vbus(channel), CanServoConfig(), LIM, r.clock, servo_clock=servo_clock)
+    try:
+        r.adapter.command(math.radians(30.0))
+        for _ in range(40):                      # the held simulator's 5 Hz servo service
+            r.adapter.service(r.clock.now())
+            r.node.service(r.clock.now(), 0.2)
+            r.clock.advance(0.2)
+        r.adapter.service(r.clock.now())
+        st = r.adapter.stats
+        assert st.rx_status_implausible == 0 and st.rx_status >= 30
+        assert math.degrees(r.adapter.feedback.angle_rad) == pytest.approx(30.0, abs=0.5)
+        assert CanServoFault.FEEDBACK_IMPLAUSIBLE not in r.adapter.faults
+    finally:
+        r.close()
