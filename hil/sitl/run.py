@@ -188,8 +188,11 @@ def _start_mission(gcs: GroundStation, tel: Telemetry, run: _Run, items: list[An
     home = items[0]
     gcs.execute(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 0, 0, 0, use_int=True, frame=M.MAV_FRAME_GLOBAL,
                 x=home.x, y=home.y)
-    gcs.set_mode("AUTO")
+    # armed in HOLD first, then AUTO: arming re-enters the present mode, and a second AUTO
+    # entry would start from the mission's current item, past the first waypoint that the
+    # first entry reached (the boat starts inside its circle), instead of at that waypoint
     gcs.arm()
+    gcs.set_mode("AUTO")
     gcs.execute(M.MAV_CMD_MISSION_START, 0, 0)
     _wait(gcs, "autopilot not armed in AUTO", lambda: tel.armed and tel.mode == 10, 5.0, run.ap)
 
