@@ -12,6 +12,7 @@ import copy
 import dataclasses
 import functools
 import math
+import re
 import types
 import typing
 from pathlib import Path
@@ -26,6 +27,32 @@ class ConfigError(ValueError):
     """A configuration value or file is invalid; the message names file and key."""
 
 
+class _Loader(yaml.SafeLoader):
+    """SafeLoader whose floats follow YAML 1.2: `1e-5` and `2E3` are numbers.
+
+    PyYAML implements YAML 1.1, where a float needs a dot (`1.0e-5`), so `--set
+    controller.x=1e-5` or `gain: 1e-5` in a file silently became the string "1e-5" and
+    failed later as a type error far from its cause. Everything the project reads as YAML
+    goes through this loader (load_yaml, parse_set_value, the campaign axes).
+    """
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                    |\.[0-9_]+(?:[eE][-+][0-9]+)?
+                    |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def yaml_load(text: str) -> Any:
+    """Parse YAML text with the project's loader (YAML 1.2 floats; safe tags only)."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 (_Loader is a SafeLoader)
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read one YAML file into a mapping.
 
@@ -38,7 +65,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     except OSError as err:
         raise ConfigError(f"{p}: cannot read: {err}") from err
     try:
-        data = yaml.safe_load(text)
+        data = yaml_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"{p}: invalid YAML: {err}") from err
     if data is None:
@@ -194,7 +221,7 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 def parse_set_value(text: str) -> Any:
     """Parse the value of `--set key=value` as YAML (numbers, bools, lists)."""
     try:
-        return yaml.safe_load(text)
+        return yaml_load(text)
     except yaml.YAMLError as err:
         raise ConfigError(f"--set value {text!r}: {err}") from err
 

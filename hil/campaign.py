@@ -34,7 +34,7 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from autopilot.configio import ConfigError, from_mapping, load_yaml, parse_sets
+from autopilot.configio import ConfigError, from_mapping, load_yaml, parse_sets, yaml_load
 from hil.missions import MissionSetParams, float_text, generate_missions, mission_overrides
 
 ROOT = Path(__file__).resolve().parents[1]      # the checkout; run paths are relative to it
@@ -131,7 +131,7 @@ def format_value(value: Any, nested: bool = False) -> str:
         if nested:
             return json.dumps(value)
         try:
-            plain = yaml.safe_load(value) == value
+            plain = yaml_load(value) == value
         except yaml.YAMLError:
             plain = False
         return value if plain and value.strip() == value and "," not in value else json.dumps(value)

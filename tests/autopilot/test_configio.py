@@ -1,6 +1,6 @@
 import pytest
 
-from autopilot.configio import ConfigError, deep_merge, parse_sets
+from autopilot.configio import ConfigError, deep_merge, load_yaml, parse_sets
 
 
 @pytest.mark.parametrize("items, expected", [
@@ -9,9 +9,18 @@ from autopilot.configio import ConfigError, deep_merge, parse_sets
     (["k=v=w"], [("k", "v=w")]),
     (["flag=true", "n=null"], [("flag", True), ("n", None)]),
     (None, []),
+    (["g=1e-5", "h=-2E3", "i=.5", "j=1_000"], [("g", 1e-5), ("h", -2000.0), ("i", 0.5), ("j", 1000)]),
+    (["v=1.2.3", "w=e5", "z=.inf"], [("v", "1.2.3"), ("w", "e5"), ("z", float("inf"))]),
 ])
 def test_parse_sets_values_are_yaml(items, expected):
     assert parse_sets(items) == expected
+
+
+def test_yaml_files_read_exponent_floats_as_numbers(tmp_path):
+    # PyYAML's YAML 1.1 reads `1e-5` as a string: a gain written that way failed far from its cause
+    p = tmp_path / "c.yaml"
+    p.write_text("controller:\n  gain: 1e-5\n  other: 3e2\n  name: 1e\n")
+    assert load_yaml(p) == {"controller": {"gain": 1e-5, "other": 300.0, "name": "1e"}}
 
 
 def test_parse_sets_refuses_an_item_without_equals():
