@@ -155,6 +155,9 @@ def test_restart_mid_mission_resumes_same_item(tmp_path):
         assert mc is not None and mc.seq == 3 and mc.total == 6
         _items_equal(client.download_mission(), items)
         assert feeder.is_alive()
+        # AUTO needs a position: the restarted process has its first fix only after the
+        # feeder's next samples arrive (it refused AUTO when asked within 0.3 s, 2 of 8 runs)
+        assert client.recv("GLOBAL_POSITION_INT", 10.0) is not None, "no position after the restart"
         ack = client.command(176, 1, 10)
         assert ack is not None and ack.result == 0, list(client.texts)
         assert client.command(400, 1).result == 0
