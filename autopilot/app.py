@@ -163,6 +163,8 @@ class Autopilot:
         self.controller, self.ctx, self.manager = part.controller, part.ctx, part.manager
         self.rudder, self.control_task, self.failsafes = part.rudder, part.task, part.failsafes
         self.control_task.after_step = self.notifier.keep_alive   # a loop that stops stepping is restarted
+        if cfg.can_servo.command_timing == "on_step":             # lockstep SITL (docs/sitl.md)
+            self.control_task.before_step = self.can_servo
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
         self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,

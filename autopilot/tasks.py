@@ -37,6 +37,10 @@ log = logging.getLogger(__name__)
 
 MAX_CONTROL_GAP_S = 2.0      # a longer gap re-seeds the active mode (observers, filters)
 MAX_IDLE_S = 0.005           # the loop sleeps at most this long between two looks at the tasks
+# a due time this close counts as reached: sums of a period drift by ulps (0.1 + 0.1 + 0.1 >
+# 0.3), and a SITL frame stamped 0.3 s must trigger the control step due "at 0.3" (lockstep
+# over the links waits for it; docs/sitl.md)
+DUE_TOLERANCE_S = 1e-9
 
 
 # -- the schedule of the rate table -----------------------------------------------------------
@@ -79,11 +83,11 @@ class Scheduler:
         for task in self.tasks:
             now = task.clock.now()
             due = self.next_due_s[task.name]
-            if now >= due:
+            if now >= due - DUE_TOLERANCE_S:
                 # keep the phase; after a stall run once (it shows as late), skip what was missed
                 period = 1.0 / task.rate_hz
-                nxt = due + (math.floor((now - due) / period) + 1) * period
-                self.next_due_s[task.name] = nxt if nxt > now else nxt + period
+                nxt = due + (math.floor(max(now - due, 0.0) / period) + 1) * period
+                self.next_due_s[task.name] = nxt if nxt > now + DUE_TOLERANCE_S else nxt + period
                 task.run()
                 self.runs[task.name] += 1
                 ran += 1
@@ -172,11 +176,16 @@ class ControlTask:
         self.failsafes = failsafes
         self.stats = ControlTaskStats()
         self.after_step: Callable[[], None] | None = None   # e.g. the service watchdog's keep-alive
+        # e.g. lockstep SITL: read the servo's newest Status first, so the step uses the
+        # rudder of its own sample's instant (docs/sitl.md)
+        self.before_step: Callable[[], None] | None = None
         self._last_s: float | None = None       # clock time of the previous step
         self._last_nav_s: float | None = None   # clock time of the previous step with a position
 
     def step(self) -> float:
         """Run the active mode once and send its demand; returns the demand sent [rad]."""
+        if self.before_step is not None:
+            self.before_step()
         now = self.clock.now()
         st = self.stats
         dt = 0.0

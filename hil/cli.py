@@ -46,11 +46,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, parse_sets(args.set))
     out = Path(args.out)
+    if args.lockstep and args.links_lockstep:
+        raise ConfigError("--lockstep (one process) and --links-lockstep (two processes) exclude each other")
     if args.lockstep:
         result = run_lockstep(scenario)
     else:
         try:
-            result = run_sitl(scenario, out, speed=args.speed or DEFAULT_SPEED)
+            result = run_sitl(scenario, out, speed=args.speed or DEFAULT_SPEED, lockstep=args.links_lockstep)
         except SitlError as err:
             print(f"hil run: SITL failed: {err}", file=sys.stderr)
             return 1
@@ -61,7 +63,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     write_run(result, metrics, out)
     print(json.dumps({k: metrics[k] for k in ("scenario", "preset") + COMPARE_COLUMNS}, indent=2))
     if sitl:
-        print(f"SITL at {sitl['speed']:g}x: {sitl['wall_total_s']:.0f} s wall, autopilot control "
+        pace = (f"lockstep ({sitl['speed']:.0f}x achieved)" if sitl.get("mode") == "lockstep" and sitl["speed"]
+                else f"at {sitl['speed']:g}x")
+        print(f"SITL {pace}: {sitl['wall_total_s']:.0f} s wall, autopilot control "
               f"{sitl['autopilot_control']}, logs and .tlog in {out}")
     print(f"wrote {out / 'metrics.json'}, {out / 'track.csv'}, {out / 'report.png'}")
     return 0
@@ -136,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--lockstep", action="store_true",
                    help="vessel and controller in one process (default: SITL, two processes over "
                         "MAVLink and DroneCAN)")
+    r.add_argument("--links-lockstep", action="store_true",
+                   help="two processes over the real links, the simulator stepping only when the "
+                        "autopilot's command for each sample has arrived (docs/sitl.md)")
     r.add_argument("--speed", type=float, default=None,
                    help="SITL: simulated seconds per wall second (default: hil.sitl.DEFAULT_SPEED)")
     r.add_argument("--out", required=True)

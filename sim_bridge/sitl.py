@@ -292,6 +292,164 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
     return st
 
 
+# -- lockstep over the links ---------------------------------------------------------------
+
+@dataclass
+class LockstepStats(LoopStats):
+    """Counters of the lockstep loop: LoopStats plus the command matching (docs/sitl.md)."""
+
+    awaited: int = 0             # samples on the control grid: each awaits one ArrayCommand
+    answered: int = 0            # ... answered by a command within the timeout
+    missed: int = 0              # ... not answered: stepped on the last rudder after the timeout
+    unawaited_commands: int = 0  # commands that arrived while no sample awaited one
+    wait_wall_s: float = 0.0     # wall time spent waiting for the autopilot, in all
+    max_wait_s: float = 0.0      # wall, longest wait for one command
+
+
+def on_control_grid(t_s: float, control_period_s: float) -> bool:
+    """True when a sample at t_s [s] triggers a control step of an autopilot stepping every
+    control_period_s of the same clock from t = 0 (within 1 us: time_boot_ms is whole ms)."""
+    k = round(t_s / control_period_s)
+    return k >= 1 and abs(t_s - k * control_period_s) < 1e-6
+
+
+class LinkTime:
+    """The servo node's link clock in lockstep: wall time while held, then simulated time
+    (continuing from where the hold ended, so the node's schedules never jump back).
+
+    Args:
+        clock: the wall clock.
+    """
+
+    def __init__(self, clock: Clock) -> None:
+        self._clock = clock
+        self._wall0 = clock.now()
+        self._released_at: float | None = None
+
+    def release(self) -> None:
+        self._released_at = self._clock.now() - self._wall0
+
+    def now(self, sim_t_s: float) -> float:
+        if self._released_at is None:
+            return self._clock.now() - self._wall0
+        return self._released_at + sim_t_s
+
+
+def await_command(ship: SitlShip, bus: Any, link_now_s: float, before: int, timeout_s: float,
+                  stop: threading.Event, clock: Clock) -> float | None:
+    """Drain the bus until the servo node has accepted a command beyond `before`.
+
+    Args:
+        ship: the ship (its node drains the bus, dt = 0: the rudder does not move).
+        bus: the node's WireBus (wait()). link_now_s: the node's link time [s].
+        before: the node's command count when the sample went out. timeout_s: wall [s].
+        stop: set to give up at once. clock: the wall clock.
+    Returns:
+        The wall time waited [s], or None on a timeout (or stop).
+    """
+    t0 = clock.now()
+    deadline = t0 + timeout_s
+    while True:
+        ship.service_links(link_now_s)
+        if ship.node.stats.commands > before:
+            return clock.now() - t0
+        now = clock.now()
+        if now >= deadline or stop.is_set():
+            return None
+        try:
+            bus.wait(min(deadline - now, 0.05))
+        except CanBusError as err:
+            log.warning("lockstep: %s", err)
+            stop.wait(0.01)
+
+
+def run_lockstep_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, bus: Any,
+                      duration_s: float, stop: threading.Event, start: threading.Event,
+                      clock: Clock, control_period_s: float, timeout_s: float = 2.0,
+                      wait_for_autopilot: bool = True) -> LockstepStats:
+    """Run the ship in lockstep with the autopilot over the links (docs/sitl.md, "Lockstep").
+
+    Sample k goes out over MAVLink; when it is on the control grid (on_control_grid), the
+    loop waits for the first ArrayCommand the node accepts after it (the autopilot, with
+    `can_servo.command_timing: on_step`, sends exactly one right after each control step
+    and none otherwise), then steps. No command within timeout_s (wall): counted in
+    `missed`, the ship steps on the last rudder. The node's link timing (Status rate,
+    command timeout) runs on LinkTime: simulated time once released.
+
+    Args:
+        ship, out, truth: the parts. bus: the node's WireBus. duration_s: simulated end [s].
+        stop: set to end. start: set to release the hold (set before the call for none).
+        clock: the wall clock. control_period_s: the autopilot's controller.sample_s [s].
+        timeout_s: wall time to wait for one command [s].
+        wait_for_autopilot: without a hold, also stay at t = 0 until the autopilot's
+            adapter is heard on the bus (its SafetyState), so no sample goes unanswered.
+    Returns:
+        The loop's counters.
+    """
+    st = LockstepStats()
+    link = LinkTime(clock)
+    # no command timeout while held and until the autopilot's first answer: its control
+    # clock stands still with the simulator's, so it sends nothing then (on_step)
+    node_cfg = ship.node.cfg
+    ship.node.cfg = dataclasses.replace(node_cfg, command_timeout_s=math.inf)
+    first = ship.sample()            # two samples at t = 0, as run_loop (noise sequence)
+    next_frame = clock.now()
+    while not stop.is_set() and not (start.is_set() and
+                                     (not wait_for_autopilot or ship.node.safety_off is not None)):
+        now = clock.now()
+        ship.service_links(link.now(0.0))
+        if now >= next_frame:
+            out.send(first, ship.frame)
+            next_frame = now + HOLD_FRAME_PERIOD_S
+        try:
+            bus.wait(0.01)
+        except CanBusError:
+            stop.wait(0.01)
+    if stop.is_set():
+        return st
+    link.release()
+    log.info("released at t = %.1f s, lockstep, control period %.3f s", ship.t_s, control_period_s)
+    out.send(first, ship.frame)
+    wall_start = clock.now()
+    next_progress = PROGRESS_EVERY_S
+    while not stop.is_set() and ship.t_s < duration_s - 1e-9:
+        t = ship.t_s
+        link_now = link.now(t)
+        if ship.at_sample:
+            nav = ship.sample()
+            awaiting = on_control_grid(t, control_period_s)
+            ship.service_links(link_now)             # what arrived unasked is not the answer
+            before = ship.node.stats.commands
+            out.send(nav, ship.frame)
+            st.samples += 1
+            if awaiting:
+                st.awaited += 1
+                waited = await_command(ship, bus, link_now, before, timeout_s, stop, clock)
+                if waited is None:
+                    if stop.is_set():
+                        break
+                    st.missed += 1
+                    if st.missed <= 5 or st.missed % 100 == 0:
+                        log.warning("lockstep: no command for the sample at t = %.1f s within %.1f s "
+                                    "wall (%d so far): stepping on the last rudder", t, timeout_s, st.missed)
+                else:
+                    if st.answered == 0:
+                        ship.node.cfg = node_cfg             # simulated time from here on
+                    st.answered += 1
+                    st.wait_wall_s += waited
+                    st.max_wait_s = max(st.max_wait_s, waited)
+            truth.write(ship.truth_row())                # with the command computed from it
+        ship.step(link_now)
+        if ship.t_s >= next_progress:
+            next_progress += PROGRESS_EVERY_S
+            log.info("t = %.0f s, %d commands awaited, %d missed", ship.t_s, st.awaited, st.missed)
+    st.steps = ship.steps
+    st.sim_s = ship.t_s
+    st.wall_s = clock.now() - wall_start
+    st.unawaited_commands = max(ship.node.stats.commands - st.answered, 0)
+    return st
+
+
 # -- command line ---------------------------------------------------------------------------
 
 def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -316,10 +474,19 @@ def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="accept commands only from this node (0: any)")
     p.add_argument("--actuator-id", type=int, default=_NODE.actuator_id)
     p.add_argument("--command-timeout-s", type=float, default=_NODE.command_timeout_s,
-                   help="wall seconds without a command before the servo holds its angle")
+                   help="seconds without a command before the servo holds its angle (wall; "
+                        "simulated with --lockstep)")
     p.add_argument("--truth", default=None, help="write the truth CSV here")
     p.add_argument("--hold", action="store_true",
                    help="keep time at 0 (sending the t = 0 sample) until SIGUSR1")
+    p.add_argument("--lockstep", action="store_true",
+                   help="step only when the autopilot's command for the sample has arrived over "
+                        "CAN (no pacing; docs/sitl.md, 'Lockstep over the links')")
+    p.add_argument("--control-period-s", type=float, default=None,
+                   help="lockstep: the autopilot's controller.sample_s; samples on its grid await "
+                        "a command (default: the scenario's controller_period_s)")
+    p.add_argument("--lockstep-timeout-s", type=float, default=2.0,
+                   help="lockstep: wall seconds to wait for one command, then step on the last rudder")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -343,7 +510,7 @@ def run_sitl_process(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGUSR1, lambda *_: start.set())
     if not args.hold:
         start.set()
-    out = node = None
+    out = node = bus = None
     try:
         if not args.speed > 0.0:
             raise ConfigError(f"--speed {args.speed}: expected > 0")
@@ -353,28 +520,38 @@ def run_sitl_process(args: argparse.Namespace) -> int:
                                       autopilot_node_id=args.autopilot_node_id or None,
                                       actuator_id=args.actuator_id,
                                       command_timeout_s=args.command_timeout_s)
+        control_period = args.control_period_s if args.control_period_s is not None else sc.controller_period_s
+        if args.lockstep and not (control_period >= sc.controller_period_s - 1e-9
+                                  and args.lockstep_timeout_s > 0.0):
+            raise ConfigError(f"--control-period-s {control_period}: expected >= the sample period "
+                              f"{sc.controller_period_s}; --lockstep-timeout-s > 0")
         out = NavOutput(args.nav_url)
-        node = CanServoNode(open_can_bus(args.can_interface, args.can_channel, args.can_port,
-                                         args.can_hop_limit, args.can_log), node_cfg, limits)
+        bus = open_can_bus(args.can_interface, args.can_channel, args.can_port, args.can_hop_limit,
+                           args.can_log)
+        node = CanServoNode(bus, node_cfg, limits)
         ship = SitlShip(sc, node)        # builds the environment: its section is checked here
     except (ConfigError, CanBusError) as err:
         print(f"sim-bridge sitl: {err}", file=sys.stderr)
-        for part in (node, out):
+        for part in (node or bus, out):
             if part is not None:
                 part.close()
         return 2
     truth = TruthWriter(Path(args.truth) if args.truth else None)
     duration = args.duration_s if args.duration_s is not None else sc.duration_s
-    log.info("scenario %s, seed %d, speed %.1fx, nav to %s, CAN %s %s:%s, origin %.6f %.6f",
-             args.scenario, sc.seed, args.speed, args.nav_url, args.can_interface, args.can_channel,
+    log.info("scenario %s, seed %d, %s, nav to %s, CAN %s %s:%s, origin %.6f %.6f",
+             args.scenario, sc.seed, "lockstep" if args.lockstep else f"speed {args.speed:.1f}x", args.nav_url, args.can_interface, args.can_channel,
              args.can_port, sc.origin.lat_deg, sc.origin.lon_deg)
     with node:
         try:
-            stats = run_loop(ship, out, truth, args.speed, duration, stop, start, MonotonicClock())
+            if args.lockstep:
+                stats: LoopStats = run_lockstep_loop(ship, out, truth, bus, duration, stop, start,
+                                                     MonotonicClock(), control_period, args.lockstep_timeout_s)
+            else:
+                stats = run_loop(ship, out, truth, args.speed, duration, stop, start, MonotonicClock())
         finally:
             truth.close()
             out.close()
-        summary = {"loop": dataclasses.asdict(stats), "nav_samples_sent": out.samples,
+        summary = {"loop": dataclasses.asdict(stats), "lockstep": bool(args.lockstep), "nav_samples_sent": out.samples,
                    "nav_send_errors": out.send_errors, "node_errors": ship.node_errors,
                    "truth_rows": truth.rows, "rudder_deg": math.degrees(node.angle_rad),
                    "servo": dataclasses.asdict(node.stats)}

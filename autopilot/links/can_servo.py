@@ -64,6 +64,10 @@ class CanServoConfig:
     actuator_id: int = 0              # Command.actuator_id (ArduPilot: servo channel + 1)
     command_type: Literal["unitless", "position"] = "unitless"  # unitless: -1..1 of angle_max
     command_rate_hz: float = 50.0     # ArduPilot CAN_Dx_UC_SRV_RT default
+    # periodic: ArrayCommand at command_rate_hz (the boat); on_step: one right after each
+    # control step and none otherwise (lockstep SITL: the simulator takes the first command
+    # after a sample as the answer to it, so no periodic repeat may come between; docs/sitl.md)
+    command_timing: Literal["periodic", "on_step"] = "periodic"
     command_priority: int = 8         # CANARD_TRANSFER_PRIORITY_HIGH, as ArduPilot
     node_status_priority: int = 31
     safety_rate_hz: float = 2.0       # SafetyState + ArmingStatus, as ArduPilot
@@ -93,6 +97,8 @@ class CanServoConfig:
                      "service_priority"):
             if not 0 <= getattr(self, name) <= 31:
                 raise ConfigError(f"can_servo.{name}={getattr(self, name)}: expected 0..31")
+        if self.command_timing not in ("periodic", "on_step"):
+            raise ConfigError(f"can_servo.command_timing={self.command_timing!r}: expected periodic|on_step")
         if not 1.0 <= self.command_rate_hz <= 200.0:
             raise ConfigError(f"can_servo.command_rate_hz={self.command_rate_hz}: expected 1..200")
         if not 0.1 <= self.safety_rate_hz <= 10.0:
@@ -212,7 +218,8 @@ class CanServoAdapter:
     # -- public API ----------------------------------------------------------------------
 
     def command(self, angle_rad: float) -> None:
-        """Set the rudder demand [rad], positive to starboard; sent at the command rate.
+        """Set the rudder demand [rad], positive to starboard; sent at the command rate, or
+        at once with `command_timing: on_step` (the control step calls this once per step).
 
         Any float is accepted: it is clamped to the limits before encoding; a NaN keeps
         the last finite demand (counted in stats.commands_nonfinite).
@@ -225,6 +232,8 @@ class CanServoAdapter:
                     self._stats.commands_nonfinite += 1
                 self._desired_rad = float(angle_rad)
             self._commanding = True
+            if self.cfg.command_timing == "on_step" and not self._closed:
+                self._send_command(self._clock.now())
 
     def release(self) -> None:
         """Stop sending ArrayCommand (deliberately); the servo's own timeout then applies."""
@@ -482,19 +491,9 @@ class CanServoAdapter:
 
     def _send_due(self, now_s: float) -> None:
         cfg = self.cfg
-        if self._commanding and now_s >= self._next_cmd_s:
+        if self._commanding and cfg.command_timing == "periodic" and now_s >= self._next_cmd_s:
             self._next_cmd_s = _next_due(self._next_cmd_s, 1.0 / cfg.command_rate_hz, now_s)
-            value = angle_to_wire(self._desired_rad, self.limits, cfg.command_type,
-                                  cfg.starboard_positive)
-            if abs(self.commanded_rad - self._desired_rad) > 0.0:
-                self._stats.commands_clamped += 1
-            ctype = wire.COMMAND_TYPE_UNITLESS if cfg.command_type == "unitless" \
-                else wire.COMMAND_TYPE_POSITION
-            msg = wire.make_array_command([(cfg.actuator_id, ctype, value)])
-            if self._send(msg, cfg.command_priority, ("msg", wire.DTID_ARRAY_COMMAND), now_s,
-                          counter="tx_commands"):
-                self._stats.last_command_tx_s = now_s
-                self._stats.last_command_wire = value
+            self._send_command(now_s)
         if now_s >= self._next_node_status_s:
             self._next_node_status_s = _next_due(self._next_node_status_s, 1.0, now_s)
             health = wire.HEALTH_WARNING if self._faults else wire.HEALTH_OK
@@ -514,6 +513,19 @@ class CanServoAdapter:
                                                else wire.ARMING_DISARMED),
                        cfg.safety_priority, ("msg", wire.DTID_ARMING_STATUS), now_s,
                        counter="tx_safety")
+
+    def _send_command(self, now_s: float) -> None:
+        """One ArrayCommand with the present demand, clamped (module doc)."""
+        cfg = self.cfg
+        value = angle_to_wire(self._desired_rad, self.limits, cfg.command_type, cfg.starboard_positive)
+        if abs(self.commanded_rad - self._desired_rad) > 0.0:
+            self._stats.commands_clamped += 1
+        ctype = wire.COMMAND_TYPE_UNITLESS if cfg.command_type == "unitless" else wire.COMMAND_TYPE_POSITION
+        msg = wire.make_array_command([(cfg.actuator_id, ctype, value)])
+        if self._send(msg, cfg.command_priority, ("msg", wire.DTID_ARRAY_COMMAND), now_s,
+                      counter="tx_commands"):
+            self._stats.last_command_tx_s = now_s
+            self._stats.last_command_wire = value
 
     def _update_faults(self, now_s: float) -> None:
         cfg = self.cfg

@@ -91,15 +91,20 @@ class _Run:
 
 def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPEED,
              controller_overrides: dict[str, Any] | None = None, ports: SitlPorts | None = None,
-             startup_timeout_s: float = 30.0, python: str = sys.executable) -> SitlRunResult:
+             startup_timeout_s: float = 30.0, python: str = sys.executable,
+             lockstep: bool = False) -> SitlRunResult:
     """Run one scenario with the autopilot and the simulator as separate processes.
 
     Args:
         scenario: the scenario. out_dir: where config, logs, .tlog, truth go.
-        speed: simulated seconds per wall second. controller_overrides: laid over the
+        speed: simulated seconds per wall second (free-running; ignored with lockstep).
+            controller_overrides: laid over the
             scenario's controller section (as run_lockstep). ports: this run's ports
             (default: allocate_ports()). startup_timeout_s: wall time allowed for each of
             heartbeat and first position. python: interpreter for the children.
+        lockstep: the simulator steps only when the autopilot's command for the sample
+            has arrived over CAN (`sim-bridge sitl --lockstep`, docs/sitl.md), as fast
+            as the two processes go.
     Returns:
         The result (scored by hil.metrics.score like a lockstep run).
     Raises:
@@ -112,7 +117,8 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
     base = load_yaml(BASE_CONFIG)
     ctl_map = effective_controller(scenario, base, controller_overrides)
     cfg = controller_config(ctl_map, f"{scenario.name}: controller")
-    run = _prepare(scenario, Path(out_dir).resolve(), ports or allocate_ports(), speed, ctl_map, base, python)
+    run = _prepare(scenario, Path(out_dir).resolve(), ports or allocate_ports(), speed, ctl_map, base, python,
+                   cfg.sample_s if lockstep else None)
     frame = LocalFrame(scenario.origin.lat_deg, scenario.origin.lon_deg)
     items = mission_items(scenario, frame, cfg.guidance.acceptance_radius_m)
     tel = Telemetry()
@@ -128,7 +134,7 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
         _start_mission(gcs, tel, run, items, startup_timeout_s)
         run.sim.signal(signal.SIGUSR1)                   # time starts
         run.released_s = time.monotonic()
-        log.info("SITL %s released at %.1fx", scenario.name, speed)
+        log.info("SITL %s released, %s", scenario.name, "lockstep" if lockstep else f"{speed:.1f}x")
         _sail(gcs, tel, run, scenario)
         run.end_s = time.monotonic()
         run.cpu_s = {"autopilot": run.ap.cpu_s(), "simulator": run.sim.cpu_s()}
@@ -143,26 +149,29 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
         if rc != 0:
             raise SitlError(f"{proc.name} did not stop cleanly (exit code {proc.returncode}); see "
                             f"{proc.log_path}: {proc.tail()}")
-    return _result(scenario, cfg, tel, run, speed)
+    return _result(scenario, cfg, tel, run, None if lockstep else speed)
 
 
 def _prepare(scenario: Scenario, out: Path, ports: SitlPorts, speed: float, ctl_map: dict[str, Any],
-             base: dict[str, Any], python: str) -> _Run:
-    """A fresh out directory (no old state, .tlog or truth), both config files, the processes."""
+             base: dict[str, Any], python: str, lockstep_period_s: float | None = None) -> _Run:
+    """A fresh out directory (no old state, .tlog or truth), both config files, the processes
+    (lockstep_period_s: the controller's sample_s for a lockstep run, None for free-running)."""
     out.mkdir(parents=True, exist_ok=True)
     for f in ("mission.json", "params.json"):       # a fresh vehicle every run
         (out / "state" / f).unlink(missing_ok=True)
     for old in out.glob("autopilot-*.tlog"):
         old.unlink()
-    (out / "autopilot.yaml").write_text(yaml.safe_dump(autopilot_config(scenario, ports, out, ctl_map, base),
-                                                       sort_keys=False))
+    lockstep = lockstep_period_s is not None
+    (out / "autopilot.yaml").write_text(yaml.safe_dump(autopilot_config(scenario, ports, out, ctl_map, base,
+                                                                        lockstep), sort_keys=False))
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario_mapping(scenario), sort_keys=False))
     truth_path = out / "truth.csv"
     truth_path.unlink(missing_ok=True)
     ap = ManagedProcess("autopilot", [python, "-m", "autopilot.app", "--config", str(out / "autopilot.yaml"),
                                       "--log-level", "INFO"], out / "autopilot.log")
+    pace = ["--lockstep", "--control-period-s", f"{lockstep_period_s!r}"] if lockstep else ["--speed", f"{speed:g}"]
     sim = ManagedProcess("simulator", [python, "-m", "sim_bridge.sitl", "--scenario", str(out / "scenario.yaml"),
-                                       "--speed", f"{speed:g}", "--nav-url", f"udpout:127.0.0.1:{ports.nav_port}",
+                                       *pace, "--nav-url", f"udpout:127.0.0.1:{ports.nav_port}",
                                        "--can-channel", ports.can_group, "--can-port", str(ports.can_port),
                                        "--truth", str(truth_path), "--hold", "--log-level", "INFO"],
                          out / "sim.log", stdout_path=out / "sim-summary.json", may_finish=True)
@@ -225,8 +234,9 @@ def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario) -> 
             return
 
 
-def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: float) -> SitlRunResult:
-    """Cut the truth at the end of the scored span, merge, and collect the run's counters."""
+def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: float | None) -> SitlRunResult:
+    """Cut the truth at the end of the scored span, merge, and collect the run's counters
+    (speed: None for a lockstep run; metrics.json sitl.speed is then the speed achieved)."""
     wall_total = time.monotonic() - run.wall0_s
     truth = read_truth(run.truth_path)
     last_seq = len(scenario.waypoints)
@@ -251,8 +261,11 @@ def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: floa
     else:
         loop_wall = wall_total
     ports = run.ports
+    achieved = (loop["sim_s"] / loop["wall_s"]) if loop.get("wall_s") and loop.get("sim_s") else None
     sitl = {
-        "speed": speed,
+        "mode": "free-running" if speed is not None else "lockstep",
+        "speed": speed if speed is not None else achieved,
+        "speed_achieved": achieved,
         "wall_total_s": wall_total,
         "ports": {"gcs": ports.gcs_port, "gcs2": ports.gcs2_port, "nav": ports.nav_port,
                   "can": ports.can_port, "can_group": ports.can_group},

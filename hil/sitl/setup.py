@@ -79,9 +79,12 @@ def effective_controller(scenario: Scenario, base: dict[str, Any],
 
 
 def autopilot_config(scenario: Scenario, ports: SitlPorts, out_dir: Path,
-                     controller: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
-    """configs/autopilot/sitl.yaml with this run's links, origin, bus, controller and dirs."""
+                     controller: dict[str, Any], base: dict[str, Any], lockstep: bool = False) -> dict[str, Any]:
+    """configs/autopilot/sitl.yaml with this run's links, origin, bus, controller and dirs;
+    lockstep: the rudder command goes out once right after each control step (on_step)."""
     cfg = copy.deepcopy(base)
+    if lockstep:
+        cfg.setdefault("can_servo", {})["command_timing"] = "on_step"
     cfg.setdefault("mavlink", {})["links"] = [f"udpout:127.0.0.1:{ports.gcs_port}",
                                               f"udpin:127.0.0.1:{ports.gcs2_port}"]
     cfg["mavlink"]["tlog"] = True

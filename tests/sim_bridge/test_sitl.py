@@ -105,3 +105,91 @@ def test_link_defaults_are_those_of_the_sitl_autopilot_config():
     servo = ap.get("can_servo", {})
     assert args.node_id == servo.get("servo_node_id", CanServoConfig().servo_node_id)
     assert args.autopilot_node_id == servo.get("node_id", CanServoConfig().node_id)
+
+
+@pytest.mark.parametrize("t_s, period_s, expected", [
+    (0.0, 0.1, False),            # t = 0 was stepped on while held: not awaited again
+    (0.3, 0.1, True),             # 0.3 != 3 * 0.1 in floats: on the grid all the same
+    (0.30000000000000004, 0.1, True),
+    (0.2, 0.2, True), (0.3, 0.2, False), (0.4, 0.2, True),
+    (12.345, 0.1, False),
+])
+def test_the_control_grid_decides_which_samples_await_a_command(t_s, period_s, expected):
+    assert sitl.on_control_grid(t_s, period_s) is expected
+
+
+class FakeAutopilot:
+    """Answers each nav sample on the control grid with a command computed from its time
+    (unitless = time_boot_ms / 1e5), except the samples at the times in `silent_at_ms`."""
+
+    def __init__(self, port: int, channel: str, period_ms: int, silent_at_ms: set[int]) -> None:
+        import threading
+        from autopilot.mavlink_wire import mavutil
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+        self.bus = wire.open_can_bus("virtual", channel)
+        self.tids = wire.TransferIdCounter()
+        self.period_ms, self.silent = period_ms, silent_at_ms
+        self.halt = threading.Event()
+        self.answered: list[int] = []
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self) -> None:
+        seen = -1
+        while not self.halt.is_set():
+            msg = self.conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.05)
+            if msg is None or msg.time_boot_ms <= seen:
+                continue
+            seen = msg.time_boot_ms
+            if seen % self.period_ms or seen in self.silent:
+                continue
+            cmd = wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, seen / 1e5)])
+            for f in wire.encode_transfer(cmd, 10, self.tids.next("cmd"), 8):
+                self.bus.send(f)
+            self.answered.append(seen)
+
+    def close(self) -> None:
+        self.halt.set()
+        self.thread.join(2.0)
+        self.conn.close()
+        self.bus.close()
+
+
+@pytest.mark.parametrize("period_s", [0.1, 0.2])
+def test_lockstep_steps_each_sample_with_the_command_computed_from_it(tmp_path, period_s):
+    import csv
+    import socket
+    import threading
+
+    from autopilot.clock import MonotonicClock
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    channel = f"sitl-lockstep-{period_s}"
+    sc = sitl.load_sim_scenario(PAPER, [("environment", {}), ("sensors", {})])
+    bus = wire.open_can_bus("virtual", channel)
+    from autopilot.types import ServoLimits
+    node = CanServoNode(bus, CanServoNodeConfig(), ServoLimits(35.0, 5.0))
+    ship = sitl.SitlShip(sc, node)
+    ap = FakeAutopilot(port, channel, int(round(period_s * 1000)), silent_at_ms={1000})
+    out = sitl.NavOutput(f"udpout:127.0.0.1:{port}")
+    truth = sitl.TruthWriter(tmp_path / "truth.csv")
+    start, stop = threading.Event(), threading.Event()
+    start.set()
+    try:
+        st = sitl.run_lockstep_loop(ship, out, truth, bus, 3.0, stop, start, MonotonicClock(),
+                                    period_s, timeout_s=0.3, wait_for_autopilot=False)
+    finally:
+        truth.close()
+        out.close()
+        ap.close()
+        node.close()
+    n = int(round(3.0 / period_s)) - 1                       # grid samples after t = 0
+    assert st.samples == 30 and st.awaited == n
+    assert st.missed == 1 and st.answered == n - 1           # the silent one timed out, no hang
+    assert st.wall_s >= 0.3 and st.max_wait_s < 0.3           # it waited the timeout for that one only
+    rows = list(csv.DictReader((tmp_path / "truth.csv").open()))
+    cmd_deg = {round(float(r["t_s"]) * 1000): math.degrees(float(r["rudder_cmd_rad"])) for r in rows}
+    for t_ms in ap.answered:                                  # each sample's row: its own command
+        assert cmd_deg[t_ms] == pytest.approx(t_ms / 1e5 * 35.0, abs=0.02)   # float16 on the wire
+    assert cmd_deg[1000] == pytest.approx(cmd_deg[1000 - int(period_s * 1000)])   # missed: last rudder

@@ -556,3 +556,26 @@ def test_a_servo_clock_standing_still_does_not_make_a_real_servo_implausible(cha
         assert CanServoFault.FEEDBACK_IMPLAUSIBLE not in r.adapter.faults
     finally:
         r.close()
+
+
+def test_on_step_timing_sends_one_command_per_step_and_none_between(channel):
+    # lockstep SITL: the simulator takes the first ArrayCommand after a sample as the answer
+    # to it, so nothing periodic may come between two control steps
+    r = Rig(channel, CanServoConfig(command_timing="on_step"))
+    try:
+        r.run(0.5)
+        assert [g for g in r.sniff() if g.can_id.data_type_id == wire.DTID_ARRAY_COMMAND] == []
+        for deg in (5.0, -10.0, 40.0):
+            r.adapter.command(math.radians(deg))
+        r.run(1.0)                                   # 100 services: no repeat
+        cmds = [g for g in r.sniff() if g.can_id.data_type_id == wire.DTID_ARRAY_COMMAND]
+        values = [v for g in cmds for _a, _c, v in wire.array_command_entries(g.payload)]
+        assert values == pytest.approx([5.0 / 35.0, -10.0 / 35.0, 1.0], abs=1e-3)   # float16, clamped
+        assert r.adapter.stats.tx_commands == 3
+    finally:
+        r.close()
+
+
+def test_command_timing_is_checked():
+    with pytest.raises(ConfigError, match="command_timing"):
+        CanServoConfig(command_timing="sometimes")
