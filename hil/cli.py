@@ -2,6 +2,8 @@
 
     hil run SCENARIO.yaml --out DIR [--speed X] [--set dotted.key=value ...]   (SITL: two processes)
     hil run SCENARIO.yaml --lockstep --out DIR [--set dotted.key=value ...]    (one process)
+    hil run SCENARIO.yaml --links-lockstep --out DIR [...]   (two processes, stepped in lockstep)
+    hil sitl --scenario S [--speed N] [--gcs-port 14550] [--start-now]   (for your ground station)
     hil compare SCENARIO.yaml --variant NAME:key=value[,key=value] ... [--out DIR]
     hil campaign CAMPAIGN.yaml --out DIR [--scheduler tcp://HOST:8786] [--workers N]   (docs/campaigns.md)
 """
@@ -37,6 +39,28 @@ def parse_variant(text: str) -> tuple[str, list[tuple[str, Any]]]:
     return name, parse_sets([p for p in rest.split(",") if p.strip()])
 
 
+class ProgressBar:
+    """tqdm bar of a SITL run: simulated time, waypoint k of N, cross-track error, speed-up."""
+
+    def __init__(self) -> None:
+        self._bar: Any = None
+
+    def __call__(self, p: Any) -> None:
+        from tqdm import tqdm
+
+        if self._bar is None:
+            self._bar = tqdm(total=round(p.expected_s), unit="s", desc="simulated", dynamic_ncols=True,
+                             bar_format="{desc} {n_fmt}/{total_fmt} s |{bar}| {elapsed} {postfix}")
+        self._bar.n = min(round(p.t_s), self._bar.total)
+        xte = "-" if p.cross_track_m is None else f"{p.cross_track_m:+.1f} m"
+        speed = "-" if p.speedup is None else f"{p.speedup:.0f}x"
+        self._bar.set_postfix_str(f"waypoint {p.waypoint}/{p.waypoints}, xte {xte}, {speed}", refresh=True)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from hil.lockstep import run_lockstep
     from hil.metrics import score
@@ -51,24 +75,47 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.lockstep:
         result = run_lockstep(scenario)
     else:
+        bar = None if args.quiet else ProgressBar()
         try:
-            result = run_sitl(scenario, out, speed=args.speed or DEFAULT_SPEED, lockstep=args.links_lockstep)
+            result = run_sitl(scenario, out, speed=args.speed or DEFAULT_SPEED, lockstep=args.links_lockstep,
+                              progress=bar)
         except SitlError as err:
             print(f"hil run: SITL failed: {err}", file=sys.stderr)
             return 1
+        finally:
+            if bar is not None:
+                bar.close()
     metrics = score(result)
     sitl = getattr(result, "sitl", None)
     if sitl:
         metrics["sitl"] = sitl
     write_run(result, metrics, out)
+    if args.quiet:
+        print((out / "report.png").resolve())
+        return 0
     print(json.dumps({k: metrics[k] for k in ("scenario", "preset") + COMPARE_COLUMNS}, indent=2))
     if sitl:
         pace = (f"lockstep ({sitl['speed']:.0f}x achieved)" if sitl.get("mode") == "lockstep" and sitl["speed"]
                 else f"at {sitl['speed']:g}x")
         print(f"SITL {pace}: {sitl['wall_total_s']:.0f} s wall, autopilot control "
               f"{sitl['autopilot_control']}, logs and .tlog in {out}")
-    print(f"wrote {out / 'metrics.json'}, {out / 'track.csv'}, {out / 'report.png'}")
+    print(f"wrote {out / 'metrics.json'}, {out / 'track.csv'}")
+    print(f"report: {(out / 'report.png').resolve()}")
     return 0
+
+
+def cmd_sitl(args: argparse.Namespace) -> int:
+    from hil.scenario import load_scenario
+    from hil.sitl import SitlError
+    from hil.sitl.live import run_until_interrupted, serve_sitl
+
+    scenario = load_scenario(args.scenario, parse_sets(args.set))
+    try:
+        return run_until_interrupted(lambda stop: serve_sitl(
+            scenario, args.out, speed=args.speed, gcs_port=args.gcs_port, start_now=args.start_now, stop=stop))
+    except SitlError as err:
+        print(f"hil sitl: {err}", file=sys.stderr)
+        return 1
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -147,7 +194,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SITL: simulated seconds per wall second (default: hil.sitl.DEFAULT_SPEED)")
     r.add_argument("--out", required=True)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--quiet", action="store_true",
+                   help="no progress bar and no summary: print only the report's path (scripts)")
     r.set_defaults(func=cmd_run)
+    live = sub.add_parser("sitl", help="simulator + autopilot kept running for your ground station "
+                                       "(QGroundControl, MAVProxy, MAVSDK) until Ctrl-C; nothing uploaded or armed")
+    live.add_argument("--scenario", required=True, help="scenario YAML (vessel, environment, initial state, origin)")
+    live.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    live.add_argument("--gcs-port", type=int, default=14550,
+                      help="UDP port the vehicle sends MAVLink to (default 14550, as ArduPilot SITL)")
+    live.add_argument("--start-now", action="store_true",
+                      help="let time run at once (default: the ship waits at its initial state until "
+                           "armed in AUTO or GUIDED)")
+    live.add_argument("--out", default="out/sitl-live", help="config, logs, .tlog, truth (default out/sitl-live)")
+    live.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                      help="scenario override, e.g. origin.lat_deg=59.9")
+    live.set_defaults(func=cmd_sitl)
     c = sub.add_parser("compare", help="run variants of a scenario side by side")
     c.add_argument("scenario")
     c.add_argument("--variant", action="append", metavar="NAME:key=value[,key=value]")

@@ -52,6 +52,7 @@ import numpy as np
 
 from autopilot.clock import Clock, MonotonicClock
 from autopilot.configio import ConfigError, parse_sets
+from autopilot import dronecan_wire as wire
 from autopilot.dronecan_wire import CanBusError, open_can_bus
 from autopilot.geo import LocalFrame
 from autopilot.types import NavState
@@ -77,6 +78,118 @@ MAX_LAG_S = 1.0               # wall: further behind the schedule than this, res
 PROGRESS_EVERY_S = 300.0      # simulated: one INFO line
 
 
+@dataclass
+class ExternalServoStats:
+    """Counters of a real servo's traffic as the simulator sees it (hardware in the loop)."""
+
+    rx: wire.RxCounters = dataclasses.field(default_factory=wire.RxCounters)
+    status: int = 0              # Status of our actuator with a finite position
+    status_rejected: int = 0     # beyond the angle limit + 5 deg, or not finite
+    commands: int = 0            # the autopilot's ArrayCommand entries for our actuator
+    timeouts: int = 0            # Status silence beyond status_timeout_s entered
+
+
+class ExternalServo:
+    """A real DroneCAN servo on the bus in place of the embedded node (hardware in the
+    loop, docs/hil.md): its Status position is the ship's rudder angle; the autopilot's
+    ArrayCommand is only recorded (the servo obeys it itself).
+
+    Offers what SitlShip uses of a CanServoNode: angle_rad, servo.command_rad, stats,
+    timed_out, service(now_s, dt), limits, close().
+
+    Args:
+        bus: the open WireBus (can0). limits: the vessel's servo limits (plausibility).
+        servo_node_id: the servo's node id. autopilot_node_id: the commanding node.
+        actuator_id: the servo's actuator. status_timeout_s: wall silence -> timed_out.
+        starboard_positive: the wire's sign convention (as the autopilot's can_servo).
+        initial_rad: the angle assumed before the first Status.
+    """
+
+    def __init__(self, bus: Any, limits: Any, servo_node_id: int = 20, autopilot_node_id: int = 10,
+                 actuator_id: int = 0, status_timeout_s: float = 0.5, starboard_positive: bool = True,
+                 initial_rad: float = 0.0) -> None:
+        self._bus = bus
+        self.limits = limits
+        self._servo_id, self._ap_id, self._actuator = servo_node_id, autopilot_node_id, actuator_id
+        self._timeout_s = status_timeout_s
+        self._sign = 1.0 if starboard_positive else -1.0
+        self._stats = ExternalServoStats()
+        self._rx = wire.Receiver(0, self._accept, self._stats.rx)
+        self.servo = RudderServo(limits, initial_rad)      # command_rad: the last command seen
+        self._angle_rad = initial_rad
+        self._last_status_s: float | None = None
+        self._timed_out = False
+        self._closed = False
+
+    @property
+    def angle_rad(self) -> float:
+        """The real servo's last reported angle [rad], positive to starboard."""
+        return self._angle_rad
+
+    @property
+    def timed_out(self) -> bool:
+        return self._timed_out
+
+    @property
+    def stats(self) -> ExternalServoStats:
+        return dataclasses.replace(self._stats, rx=dataclasses.replace(self._stats.rx))
+
+    def _accept(self, cid: Any) -> bool:
+        if cid.service:
+            return False
+        return (cid.source_node_id == self._servo_id and cid.data_type_id == wire.DTID_ACTUATOR_STATUS) or \
+            (cid.source_node_id == self._ap_id and cid.data_type_id == wire.DTID_ARRAY_COMMAND)
+
+    def service(self, now_s: float, dt: float) -> None:
+        """Drain the bus (dt unused: the real servo moves in real time)."""
+        for _ in range(1000):
+            msg = self._bus.recv(0.0)
+            if msg is None:
+                break
+            got = self._rx.feed(msg, now_s)
+            if got is not None:
+                self._handle(got, now_s)
+        if self._last_status_s is not None and not self._timed_out and \
+                now_s - self._last_status_s > self._timeout_s:
+            self._timed_out = True
+            self._stats.timeouts += 1
+            log.warning("real servo: no Status for %.2f s, keeping %.2f deg", now_s - self._last_status_s,
+                        math.degrees(self._angle_rad))
+
+    def _handle(self, got: Any, now_s: float) -> None:
+        if got.can_id.data_type_id == wire.DTID_ARRAY_COMMAND:
+            for actuator_id, ctype, value in wire.array_command_entries(got.payload):
+                if actuator_id == self._actuator and math.isfinite(value):
+                    self._stats.commands += 1
+                    rad = value * self.limits.angle_max_rad if ctype == wire.COMMAND_TYPE_UNITLESS else value
+                    self.servo.command_rad = self._sign * rad
+            return
+        st = got.payload
+        if int(st.actuator_id) != self._actuator:
+            return
+        pos = self._sign * float(st.position)
+        if not math.isfinite(pos) or abs(pos) > self.limits.angle_max_rad + math.radians(5.0):
+            self._stats.status_rejected += 1
+            return
+        self._stats.status += 1
+        self._angle_rad = pos
+        self._last_status_s = now_s
+        if self._timed_out:
+            log.info("real servo: Status back")
+            self._timed_out = False
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._bus.close()
+
+    def __enter__(self) -> "ExternalServo":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class SitlShip:
     """The simulated ship with its embedded DroneCAN servo node; no clock of its own.
 
@@ -90,7 +203,9 @@ class SitlShip:
         self.sim = build_simulator(sc, self.rng)     # the environment draws from rng first
         self.node = node
         # the node's servo is the steering gear: start it where the scenario puts the rudder
-        node.servo = RudderServo(node.limits, self.sim.rudder_angle_rad)
+        # (a real servo, ExternalServo, is where it is: its Status says)
+        if isinstance(node, CanServoNode):
+            node.servo = RudderServo(node.limits, self.sim.rudder_angle_rad)
         self.frame = LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg)
         self.steps = 0
         self.node_errors = 0
@@ -369,6 +484,13 @@ def run_lockstep_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, bus: A
                       wait_for_autopilot: bool = True) -> LockstepStats:
     """Run the ship in lockstep with the autopilot over the links (docs/sitl.md, "Lockstep").
 
+    Time: held, the t = 0 sample goes out stamped 0 (the autopilot's first fix; a mission's
+    AUTO entry seeds its controller from it, as hil.lockstep's reset); released, the sample
+    of simulated time t goes out stamped t + control_period_s, so the autopilot's first
+    control step takes the sample of t = 0 with dt = one period, as hil.lockstep's first
+    update (the autopilot stepped on the held instant already). Telemetry stamps are then
+    simulated time + control_period_s (hil.sitl subtracts it).
+
     Sample k goes out over MAVLink; when it is on the control grid (on_control_grid), the
     loop waits for the first ArrayCommand the node accepts after it (the autopilot, with
     `can_servo.command_timing: on_step`, sends exactly one right after each control step
@@ -409,15 +531,16 @@ def run_lockstep_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, bus: A
         return st
     link.release()
     log.info("released at t = %.1f s, lockstep, control period %.3f s", ship.t_s, control_period_s)
-    out.send(first, ship.frame)
     wall_start = clock.now()
     next_progress = PROGRESS_EVERY_S
     while not stop.is_set() and ship.t_s < duration_s - 1e-9:
         t = ship.t_s
         link_now = link.now(t)
         if ship.at_sample:
-            nav = ship.sample()
-            awaiting = on_control_grid(t, control_period_s)
+            # stamped one control period on (STAMP_OFFSET): the held t = 0 instant was the
+            # autopilot's (reset at AUTO entry), this sample its first step, as lockstep's
+            nav = dataclasses.replace(ship.sample(), stamp_s=t + control_period_s)
+            awaiting = on_control_grid(t + control_period_s, control_period_s)
             ship.service_links(link_now)             # what arrived unasked is not the answer
             before = ship.node.stats.commands
             out.send(nav, ship.frame)
@@ -479,6 +602,9 @@ def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--truth", default=None, help="write the truth CSV here")
     p.add_argument("--hold", action="store_true",
                    help="keep time at 0 (sending the t = 0 sample) until SIGUSR1")
+    p.add_argument("--servo", choices=["embedded", "external"], default="embedded",
+                   help="external: no simulated servo node; a real servo on the bus (socketcan can0) "
+                        "answers the autopilot and its Status is the ship's rudder (docs/hil.md)")
     p.add_argument("--lockstep", action="store_true",
                    help="step only when the autopilot's command for the sample has arrived over "
                         "CAN (no pacing; docs/sitl.md, 'Lockstep over the links')")
@@ -528,7 +654,13 @@ def run_sitl_process(args: argparse.Namespace) -> int:
         out = NavOutput(args.nav_url)
         bus = open_can_bus(args.can_interface, args.can_channel, args.can_port, args.can_hop_limit,
                            args.can_log)
-        node = CanServoNode(bus, node_cfg, limits)
+        if args.servo == "external":
+            if args.lockstep or args.speed != 1.0:
+                raise ConfigError("--servo external: a real servo turns in real time; use --speed 1, no --lockstep")
+            node = ExternalServo(bus, limits, args.node_id, args.autopilot_node_id or 10, args.actuator_id,
+                                 initial_rad=math.radians(sc.initial.rudder_deg))
+        else:
+            node = CanServoNode(bus, node_cfg, limits)
         ship = SitlShip(sc, node)        # builds the environment: its section is checked here
     except (ConfigError, CanBusError) as err:
         print(f"sim-bridge sitl: {err}", file=sys.stderr)

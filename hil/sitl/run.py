@@ -92,7 +92,7 @@ class _Run:
 def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPEED,
              controller_overrides: dict[str, Any] | None = None, ports: SitlPorts | None = None,
              startup_timeout_s: float = 30.0, python: str = sys.executable,
-             lockstep: bool = False) -> SitlRunResult:
+             lockstep: bool = False, progress: Callable[[Progress], None] | None = None) -> SitlRunResult:
     """Run one scenario with the autopilot and the simulator as separate processes.
 
     Args:
@@ -105,6 +105,7 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
         lockstep: the simulator steps only when the autopilot's command for the sample
             has arrived over CAN (`sim-bridge sitl --lockstep`, docs/sitl.md), as fast
             as the two processes go.
+        progress: called about 5 times a second of wall time while sailing (a progress bar).
     Returns:
         The result (scored by hil.metrics.score like a lockstep run).
     Raises:
@@ -121,7 +122,7 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
                    cfg.sample_s if lockstep else None)
     frame = LocalFrame(scenario.origin.lat_deg, scenario.origin.lon_deg)
     items = mission_items(scenario, frame, cfg.guidance.acceptance_radius_m)
-    tel = Telemetry()
+    tel = Telemetry(time_offset_s=cfg.sample_s if lockstep else 0.0)
     gcs: GroundStation | None = None
     run.wall0_s = time.monotonic()
     try:
@@ -135,7 +136,7 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
         run.sim.signal(signal.SIGUSR1)                   # time starts
         run.released_s = time.monotonic()
         log.info("SITL %s released, %s", scenario.name, "lockstep" if lockstep else f"{speed:.1f}x")
-        _sail(gcs, tel, run, scenario)
+        _sail(gcs, tel, run, scenario, progress)
         run.end_s = time.monotonic()
         run.cpu_s = {"autopilot": run.ap.cpu_s(), "simulator": run.sim.cpu_s()}
     except GcsError as err:
@@ -206,7 +207,36 @@ def _start_mission(gcs: GroundStation, tel: Telemetry, run: _Run, items: list[An
     _wait(gcs, "autopilot not armed in AUTO", lambda: tel.armed and tel.mode == 10, 5.0, run.ap)
 
 
-def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario) -> None:
+@dataclass(frozen=True)
+class Progress:
+    """Where a run is (for a progress bar): simulated time, waypoint, cross-track, speed-up."""
+
+    t_s: float                 # simulated time
+    expected_s: float          # estimated end of the run [s simulated] (path length / speed)
+    waypoint: int              # the active waypoint, 1..waypoints (the path start is 0)
+    waypoints: int
+    cross_track_m: float | None
+    speedup: float | None      # simulated seconds per wall second since the release
+
+
+def expected_duration_s(scenario: Scenario) -> float:
+    """Path length at the initial speed plus after_finish_s, within duration_s (an estimate)."""
+    wps = scenario.waypoints
+    length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(wps, wps[1:]))
+    est = length / max(abs(scenario.initial.u_mps), 0.5) + scenario.after_finish_s
+    return min(est, scenario.duration_s)
+
+
+def _progress(tel: Telemetry, run: _Run, scenario: Scenario) -> Progress:
+    seq = tel.current[-1][1] if tel.current else 2
+    wall = time.monotonic() - run.released_s if run.released_s is not None else 0.0
+    return Progress(tel.last_t_s, expected_duration_s(scenario), min(max(seq - 1, 1), len(scenario.waypoints) - 1),
+                    len(scenario.waypoints) - 1, tel.xtrack[-1][1] if tel.xtrack else None,
+                    tel.last_t_s / wall if wall > 0.5 else None)
+
+
+def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario,
+          progress: Callable[[Progress], None] | None = None) -> None:
     """Record until after_finish_s past the last waypoint, or duration_s, or the simulator ends.
 
     Raises:
@@ -216,6 +246,8 @@ def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario) -> 
     last_progress = (tel.last_t_s, time.monotonic())
     while True:
         gcs.pump(0.2)
+        if progress is not None:
+            progress(_progress(tel, run, scenario))
         now = time.monotonic()
         if tel.last_t_s > last_progress[0]:
             last_progress = (tel.last_t_s, now)

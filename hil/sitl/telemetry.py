@@ -29,6 +29,9 @@ class Telemetry:
     last_heartbeat_wall_s: float | None = None
     position_seen: bool = False
     messages: int = 0
+    # subtracted from every time_boot_ms: a lockstep simulator stamps its samples one control
+    # period on (sim_bridge.sitl.run_lockstep_loop); the held fix stays at 0
+    time_offset_s: float = 0.0
 
     def feed(self, msg: Any, wall_s: float) -> None:
         """Record one received message (others' messages ignored).
@@ -42,7 +45,7 @@ class Telemetry:
         self.messages += 1
         t_ms = getattr(msg, "time_boot_ms", None)
         if t_ms is not None and mtype in ("GLOBAL_POSITION_INT", "ATTITUDE", "NAMED_VALUE_FLOAT"):
-            self.last_t_s = max(self.last_t_s, t_ms * 1e-3)
+            self.last_t_s = max(self.last_t_s, t_ms * 1e-3 - self.time_offset_s)
         t = self.last_t_s
         if mtype == "HEARTBEAT" and msg.get_srcComponent() == VEHICLE_COMPID:
             self.heartbeats += 1
@@ -53,7 +56,7 @@ class Telemetry:
             self.position_seen = True
         elif mtype == "NAMED_VALUE_FLOAT":
             name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name.decode().rstrip("\x00")
-            self.nvf.setdefault(msg.time_boot_ms * 1e-3, {})[name] = float(msg.value)
+            self.nvf.setdefault(msg.time_boot_ms * 1e-3 - self.time_offset_s, {})[name] = float(msg.value)
         elif mtype == "NAV_CONTROLLER_OUTPUT":
             self.xtrack.append((t, float(msg.xtrack_error), self.current[-1][1] if self.current else 1))
         elif mtype == "MISSION_CURRENT":

@@ -1,10 +1,12 @@
-"""Cross-process SITL (hil/sitl.py): the autopilot and `sim-bridge sitl` as two processes.
+"""Cross-process SITL (hil/sitl/): the autopilot and `sim-bridge sitl` as two processes.
 
-One run of a short mission (the paper mission's first two legs, about 490 s of ship
-time at 15x, so about 40 s wall), with a third party on the run's CAN bus decoding every
-ArrayCommand the autopilot sends. Its results are checked against the lockstep run of
-the same scenario. Ports and the CAN group come from hil.sitl.allocate_ports (unique
-per call). Tolerances are measured (docs/sitl.md, "Lockstep and SITL compared").
+The module's runs are links-lockstep (`hil run --links-lockstep`): the simulator steps only
+when the autopilot's command for the sample has arrived over CAN, so the result does not
+depend on the machine's load and is compared with the in-process lockstep run of the same
+scenario (docs/sitl.md, "Lockstep over the links"). A third party on the run's CAN bus
+decodes every ArrayCommand the autopilot sends. Ports and the CAN group come from
+hil.sitl.allocate_ports (unique per call). One free-running run (at 15x) checks the
+paced mode's start and stop.
 """
 from __future__ import annotations
 
@@ -22,11 +24,13 @@ from hil.report import write_run
 from hil.scenario import load_scenario
 from hil.sitl import SitlError, allocate_ports, run_sitl
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = pytest.mark.timeout(420)      # a lockstep run is load-independent in result, not in wall time
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "configs" / "scenarios" / "paper_prediction.yaml"
 TWO_LEGS = [("waypoints", [[0.0, 0.0], [1000.0, 0.0], [3000.0, 2000.0]]), ("duration_s", 900.0)]
+# a short two-leg mission for the lockstep comparison (~300 s of ship time)
+SHORT = [("waypoints", [[0.0, 0.0], [600.0, 0.0], [1400.0, 800.0]]), ("duration_s", 600.0)]
 SPEED = 15.0
 AUTOPILOT_NODE_ID = 10
 
@@ -61,86 +65,96 @@ class ArrayCommandSniffer(threading.Thread):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """(SITL result, its metrics, lockstep metrics, sniffer) of the two-leg mission."""
-    scenario = load_scenario(SCENARIO, TWO_LEGS)
+    """(links-lockstep result, its metrics, lockstep metrics, sniffer, out, lockstep result)
+    of the short two-leg mission."""
+    scenario = load_scenario(SCENARIO, SHORT)
     out = tmp_path_factory.mktemp("sitl")
     ports = allocate_ports()
     sniffer = ArrayCommandSniffer(ports.can_group, ports.can_port)
     sniffer.start()
     try:
-        result = run_sitl(scenario, out, speed=SPEED, ports=ports)
+        result = run_sitl(scenario, out, ports=ports, lockstep=True)
     finally:
         sniffer.stop()
     metrics = score(result)
     metrics["sitl"] = result.sitl
     write_run(result, metrics, out)
-    lock = score(run_lockstep(scenario))
-    return result, metrics, lock, sniffer, out
+    lock_result = run_lockstep(scenario)
+    return result, metrics, score(lock_result), sniffer, out, lock_result
 
 
 def test_both_processes_start_and_stop_cleanly(runs):
-    result, _m, _l, _s, out = runs
+    result, _m, _l, _s, out, _lr = runs
     s = result.sitl
+    assert s["mode"] == "lockstep"
     assert s["exit_codes"] == {"autopilot": 0, "simulator": 0}
     assert (out / "autopilot.log").stat().st_size > 0 and (out / "sim.log").stat().st_size > 0
     ctl = s["autopilot_control"]                     # the autopilot's shutdown line was written
-    assert ctl is not None and ctl["steps"] > 4000
-    # it kept up: at 15x measured 0-60 late steps of ~4900 (frames at 150 Hz wall vs a 200 Hz loop)
-    assert ctl["late"] <= 0.05 * ctl["steps"], ctl
     loop = s["simulator_loop"]
-    assert loop["resyncs"] == 0 and loop["steps"] >= 4900
+    assert ctl is not None and ctl["late"] == 0 and ctl["gaps"] == 0, ctl   # lockstep: no step skipped
+    # every sample on the control grid got its own command, none timed out
+    assert loop["awaited"] == loop["answered"] == loop["samples"] > 2500 and loop["missed"] == 0, loop
     assert s["nav_send_errors"] == 0
     assert s["servo_node"]["commands_rejected"] == 0 and s["servo_node"]["timeouts"] == 0
     tlog = out / s["tlog"]
-    assert tlog.stat().st_size > 100_000              # every message in and out, ~40 s of traffic
+    assert tlog.stat().st_size > 50_000               # every message in and out
 
 
-@pytest.mark.xfail(reason="known defect: after the planned-track merge the SITL run's MISSION_ITEM_REACHED "
-                   "count (hil/sitl/run.py) disagrees with lockstep while the metrics agree; the fix is "
-                   "on branch sitlfast (issue 10), not merged this session", strict=False)
 def test_boat_follows_the_mission(runs):
-    result, m, lock, _s, _out = runs
-    assert m["waypoints_reached"] == m["waypoints_total"] == 2 and m["finished"]
+    # was xfail on main: the reached count was taken from a free-running run at 15x, where on a
+    # loaded host the servo failsafe (Status judged on the lagging control clock: 'moved 2 deg
+    # in 0.1 s') put AUTO to HOLD before the waypoints (docs/sitl.md, "Limits"); in lockstep
+    # every MISSION_ITEM_REACHED comes at the sample's time
+    result, m, lock, _s, _out, _lr = runs
+    assert m["waypoints_reached"] == m["waypoints_total"] == lock["waypoints_reached"] == 2 and m["finished"]
     assert result.sitl["reached"].keys() >= {"1", "2", "3"}
-    # leg 1 (1000 m, starting 100 m off it) is never acquired within 20 m before the
-    # switch, in either runner; leg 2 is the scored straight
-    assert m["straight_legs_scored"] == lock["straight_legs_scored"] == 1
-    # lockstep and SITL both ~20-21 m: the ship acquires leg 2 from the 45 deg turn taken
-    # inside a 750 m circle; 30 m = 0.16 ship lengths
-    assert m["xte_max_m"] < 30.0 and m["xte_rms_m"] < 10.0
-    assert m["max_overshoot_m"] < 10.0
+    assert m["straight_legs_scored"] == lock["straight_legs_scored"]
     # the run ends after_finish_s after the last waypoint, on the simulator's time base
     t = result.track["t_s"]
     finish = result.sitl["finish_t_s"]
     assert t[-1] == pytest.approx(finish + result.scenario.after_finish_s, abs=0.3)
+    assert m["sim_time_s"] == pytest.approx(lock["sim_time_s"], abs=0.5)
 
 
 def test_rudder_over_can_never_beyond_35_deg(runs):
-    result, _m, _l, sniffer, _out = runs
+    result, _m, _l, sniffer, _out, _lr = runs
     values = [v for c, v in sniffer.values if c == wire.COMMAND_TYPE_UNITLESS]
-    assert len(values) > 1000                         # 50 Hz for ~35 s of wall time
+    # on_step: one command per control step (and amidships at the end), never a periodic one
+    steps = result.sitl["simulator_loop"]["answered"]
+    assert steps <= len(values) <= steps + 40
     assert all(math.isfinite(v) for v in values)
     peak_deg = max(abs(v) for v in values) * 35.0     # unitless: fraction of the 35 deg full angle
     assert peak_deg <= 35.0 + 1e-9
-    assert peak_deg > 30.0                            # the turn drives it to the limit: a real check
+    assert peak_deg > 20.0                            # the turns drive it hard: a real check
     assert max(abs(result.track["rudder_deg"])) <= 35.0 + 1e-9
     assert sniffer.counters.malformed == 0
 
 
-@pytest.mark.parametrize("key, rel, abs_", [
-    # measured |SITL - lockstep| at 12/15/20x: 0.4-0.6 m, 2-4 %, 0.3-1.1 m, 0.4-0.8 deg,
-    # 6-12 %, 1-4 %; bounds about twice that: link delays (frames and CAN each a few ms
-    # wall = 0.05-0.3 s of ship time) and the 50 Hz telemetry sampling
-    ("max_overshoot_m", 0.0, 2.0),
-    ("xte_rms_m", 0.10, 0.0),
-    ("xte_max_m", 0.0, 2.5),
-    ("rudder_rms_deg", 0.0, 1.5),
-    ("teef", 0.25, 0.0),
-    ("teer", 0.10, 0.0),
+def test_each_sample_gets_the_command_computed_from_it(runs):
+    # an off-by-one match (the command of sample k-1 applied after sample k) would lag the
+    # initial rate-limited ramp by 0.5 deg per step; float16 on the wire is 1e-4 deg there
+    result, _m, _l, _s, _out, lock_result = runs
+    t, cmd, lock_cmd = result.track["t_s"], result.track["rudder_cmd_deg"], lock_result.track["rudder_cmd_deg"]
+    early = t < 10.0
+    assert early.sum() == 100
+    assert max(abs(cmd[early] - lock_cmd[:100])) < 0.01
+    assert max(abs(result.track["north_m"][early] - lock_result.track["north_m"][:100])) < 1e-3
+
+
+@pytest.mark.parametrize("key, rel", [
+    # measured |links-lockstep - lockstep| on this mission and the two-leg one (docs/sitl.md):
+    # float16 command and Status, MAVLink's 1e-7 deg positions, and telemetry (psi_d, r_hat,
+    # f_hat, y_e) sampled at 50 Hz of wall time; bounds about twice that
+    ("max_overshoot_m", 0.02),
+    ("xte_rms_m", 0.03),
+    ("xte_max_m", 0.02),
+    ("rudder_rms_deg", 0.01),
+    ("teef", 0.05),
+    ("teer", 0.10),
 ])
-def test_sitl_agrees_with_lockstep(runs, key, rel, abs_):
-    _r, m, lock, _s, _out = runs
-    assert m[key] == pytest.approx(lock[key], rel=rel, abs=abs_), (key, m[key], lock[key])
+def test_links_lockstep_agrees_with_lockstep(runs, key, rel):
+    _r, m, lock, _s, _out, _lr = runs
+    assert m[key] == pytest.approx(lock[key], rel=rel), (key, m[key], lock[key])
 
 
 def test_a_run_that_ends_at_duration_s_stops_cleanly(tmp_path):
@@ -201,3 +215,51 @@ def test_a_dead_autopilot_is_reported_and_the_run_stops(tmp_path):
     killer.join(5.0)
     assert killed and t_raised - killed[0] < 3.0                 # seen within the 1 s check
     assert _children_with(str(out)) == []                        # the simulator was stopped too
+
+
+def test_hil_sitl_waits_for_a_ground_station_that_uploads_arms_and_sees_the_ship_move(tmp_path):
+    # section 3 of issue 10: `hil sitl` keeps both processes up for a ground station of one's
+    # own; here the project's pymavlink client plays it over the real ports
+    import signal
+    import subprocess
+    import sys
+
+    from autopilot.geo import LocalFrame
+    from autopilot.mavlink_wire import dialect as M
+    from hil.gcs import GroundStation, home_item, mission_item, e7
+
+    port = allocate_ports().gcs_port
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "sitl", "--scenario", str(SCENARIO),
+                             "--speed", "20", "--gcs-port", str(port), "--out", str(tmp_path / "live")],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    positions: list[tuple[int, int, int]] = []
+
+    def record(msg, _wall):
+        if msg.get_type() == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == 1:
+            positions.append((msg.time_boot_ms, msg.lat, msg.lon))
+
+    try:
+        with GroundStation(f"udpin:127.0.0.1:{port}", target_sysid=1, on_message=record) as gcs:
+            assert gcs.wait_heartbeat(40.0) is not None
+            gcs.pump(2.0)
+            assert positions and all(t == 0 for t, _a, _o in positions)     # held at its initial state
+            frame = LocalFrame(38.60, 121.90)                                # the scenario's origin
+            a, b = frame.to_geodetic(0.0, 0.0), frame.to_geodetic(2000.0, 0.0)
+            items = [home_item(*a)] + [mission_item(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                                    (0.0, r, 0.0, float("nan")), e7(lat), e7(lon), 0.0)
+                                       for (lat, lon), r in ((a, 150.0), (b, 0.0))]
+            assert gcs.upload_mission(items) == M.MAV_MISSION_ACCEPTED
+            gcs.arm()
+            gcs.set_mode("AUTO")
+            n0 = len(positions)
+            gcs.pump(5.0)                                                    # ~100 s of ship time
+            t, lat, lon = positions[-1]
+            assert len(positions) > n0 and t > 20_000
+            north, _east = frame.to_local(lat * 1e-7, lon * 1e-7)
+            assert north > 150.0                                             # 7.2 m/s northward
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert f"udp 127.0.0.1:{port}" in out and "38.600000 121.900000" in out and "mavproxy.py" in out
+    assert "armed in AUTO: time runs" in out

@@ -108,7 +108,7 @@ def test_link_defaults_are_those_of_the_sitl_autopilot_config():
 
 
 @pytest.mark.parametrize("t_s, period_s, expected", [
-    (0.0, 0.1, False),            # t = 0 was stepped on while held: not awaited again
+    (0.0, 0.1, False),            # stamp 0 is the held instant: never awaited
     (0.3, 0.1, True),             # 0.3 != 3 * 0.1 in floats: on the grid all the same
     (0.30000000000000004, 0.1, True),
     (0.2, 0.2, True), (0.3, 0.2, False), (0.4, 0.2, True),
@@ -184,12 +184,68 @@ def test_lockstep_steps_each_sample_with_the_command_computed_from_it(tmp_path, 
         out.close()
         ap.close()
         node.close()
-    n = int(round(3.0 / period_s)) - 1                       # grid samples after t = 0
+    n = int(round(3.0 / period_s))                           # grid samples, t = 0 included
     assert st.samples == 30 and st.awaited == n
     assert st.missed == 1 and st.answered == n - 1           # the silent one timed out, no hang
     assert st.wall_s >= 0.3 and st.max_wait_s < 0.3           # it waited the timeout for that one only
     rows = list(csv.DictReader((tmp_path / "truth.csv").open()))
     cmd_deg = {round(float(r["t_s"]) * 1000): math.degrees(float(r["rudder_cmd_rad"])) for r in rows}
-    for t_ms in ap.answered:                                  # each sample's row: its own command
-        assert cmd_deg[t_ms] == pytest.approx(t_ms / 1e5 * 35.0, abs=0.02)   # float16 on the wire
-    assert cmd_deg[1000] == pytest.approx(cmd_deg[1000 - int(period_s * 1000)])   # missed: last rudder
+    offset_ms = int(round(period_s * 1000))                   # stamps: simulated time + one period
+    assert ap.answered[0] == offset_ms
+    for stamp_ms in ap.answered:                              # each sample's row: its own command
+        assert cmd_deg[stamp_ms - offset_ms] == pytest.approx(stamp_ms / 1e5 * 35.0, abs=0.02)  # float16
+    silent = 1000 - offset_ms                                 # missed: stepped on the last rudder
+    assert cmd_deg[silent] == pytest.approx(cmd_deg[silent - offset_ms])
+
+
+def _vcan_available() -> bool:
+    return Path("/sys/class/net/vcan0").exists()
+
+
+@pytest.mark.parametrize("interface, channel", [
+    ("virtual", "sitl-hil-external"),
+    pytest.param("socketcan", "vcan0", marks=pytest.mark.skipif(
+        not _vcan_available(), reason="no vcan0 here (no SocketCAN in this kernel; tools/vcan_setup.sh)")),
+])
+def test_external_servo_status_is_the_ships_rudder(interface, channel):
+    # hardware in the loop (docs/hil.md): no embedded node; a servo on the bus (here the
+    # simulated node class, standing in for the real one) obeys the autopilot's commands,
+    # and the simulator steers the hull with the angle its Status reports
+    from autopilot.types import ServoLimits
+    lim = ServoLimits(35.0, 5.0)
+    real = CanServoNode(wire.open_can_bus(interface, channel), CanServoNodeConfig(), lim)
+    ext = sitl.ExternalServo(wire.open_can_bus(interface, channel), lim)
+    sc = sitl.load_sim_scenario(PAPER, [("environment", {}), ("sensors", {})])
+    ship = sitl.SitlShip(sc, ext)
+    autopilot = wire.open_can_bus(interface, channel)
+    tids = wire.TransferIdCounter()
+    try:
+        for k in range(40):                          # 4 s of 0.1 s steps, wall time passed in
+            now = k * 0.1
+            msg = wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, 10.0 / 35.0)])
+            for f in wire.encode_transfer(msg, 10, tids.next("cmd"), 8):
+                autopilot.send(f)
+            real.service(now, 0.1)                   # the real servo: its own time, its own motion
+            ship.step(now)
+            # the hull follows the Status (at most the float16 step over the rate limit behind)
+            assert ship.sim.rudder_angle_rad == pytest.approx(ext.angle_rad, abs=1e-4)
+        # the servo moved 5 deg/s toward 10 deg and the hull saw its reported angle (float16)
+        assert math.degrees(ext.angle_rad) == pytest.approx(math.degrees(real.angle_rad), abs=0.02)
+        assert 9.0 < math.degrees(ext.angle_rad) <= 10.02
+        assert math.degrees(ext.servo.command_rad) == pytest.approx(10.0, abs=0.02)   # recorded command
+        st = ext.stats
+        assert st.status >= 40 and st.commands == 40 and st.status_rejected == 0
+        assert ship.truth_row()[TRUTH_RUDDER] == pytest.approx(ext.angle_rad)
+    finally:
+        autopilot.close()
+        real.close()
+        ext.close()
+
+
+TRUTH_RUDDER = sitl.TRUTH_COLUMNS.index("rudder_rad")
+
+
+def test_external_servo_refuses_lockstep_and_speed_up(tmp_path, capsys):
+    rc = sitl.main(["--scenario", str(PAPER), "--servo", "external", "--speed", "5",
+                    "--can-interface", "virtual", "--can-channel", "sitl-hil-refuse"])
+    assert rc == 2 and "real time" in capsys.readouterr().err
