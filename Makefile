@@ -14,9 +14,11 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The main job: SITL of the paper mission, autopilot and simulator as two processes over
-# MAVLink (UDP) and DroneCAN (udp_multicast), at 12x real time (about 4.3 min; docs/sitl.md).
+# MAVLink (UDP) and DroneCAN (udp_multicast), in lockstep over the links: the simulator steps
+# when the autopilot's command for each sample has arrived, so the result does not depend on
+# the machine's load (docs/sitl.md). Free-running at a fixed speed-up: hil run ... --speed 12.
 run: $(STAMP)
-	$(VENV)/bin/hil run configs/scenarios/paper_prediction.yaml --speed 12 --out out/paper_prediction
+	$(VENV)/bin/hil run configs/scenarios/paper_prediction.yaml --links-lockstep --out out/paper_prediction
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q

@@ -77,8 +77,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         bar = None if args.quiet else ProgressBar()
         try:
-            result = run_sitl(scenario, out, speed=args.speed or DEFAULT_SPEED, lockstep=args.links_lockstep,
-                              progress=bar)
+            speed = args.speed or (1.0 if args.hil_can else DEFAULT_SPEED)
+            result = run_sitl(scenario, out, speed=speed, lockstep=args.links_lockstep, progress=bar,
+                              hil_can=args.hil_can)
         except SitlError as err:
             print(f"hil run: SITL failed: {err}", file=sys.stderr)
             return 1
@@ -194,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SITL: simulated seconds per wall second (default: hil.sitl.DEFAULT_SPEED)")
     r.add_argument("--out", required=True)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--hil-can", default=None, metavar="CHANNEL",
+                   help="hardware in the loop: a real DroneCAN servo on this SocketCAN channel (can0) "
+                        "steers the simulated ship, in real time (docs/hil.md)")
     r.add_argument("--quiet", action="store_true",
                    help="no progress bar and no summary: print only the report's path (scripts)")
     r.set_defaults(func=cmd_run)

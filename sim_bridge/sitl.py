@@ -190,6 +190,48 @@ class ExternalServo:
         self.close()
 
 
+class WarmInverse:
+    """LocalFrame.to_geodetic by Newton's method on to_local, warm-started at the last answer.
+
+    The ship moves under a metre per sample, so one or two evaluations of to_local (about
+    0.1 ms) replace pymap3d's iterated ned2geodetic (about 1 ms, two or more numpy-heavy
+    calls): the simulator's largest cost per sample in a lockstep run. The answer meets
+    to_local(lat, lon) == (north, east) within tol_m, as the frame's own inverse does.
+
+    Args:
+        frame: the scenario's LocalFrame. tol_m: residual accepted [m].
+    """
+
+    def __init__(self, frame: LocalFrame, tol_m: float = 1e-6) -> None:
+        self.frame = frame
+        self.tol_m = tol_m
+        self._last: tuple[float, float] | None = None
+        lat0 = math.radians(frame.lat0_deg)
+        # metres per degree at the origin (WGS-84 meridian and prime-vertical radii)
+        a, e2 = 6378137.0, 6.69437999014e-3
+        w = math.sqrt(1.0 - e2 * math.sin(lat0) ** 2)
+        self._m_per_deg_lat = math.radians(a * (1.0 - e2) / w ** 3)
+        self._m_per_deg_lon = math.radians(a / w * math.cos(lat0))
+        self.fallbacks = 0
+
+    def to_geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
+        if self._last is None:
+            self._last = self.frame.to_geodetic(north_m, east_m)
+            return self._last
+        lat, lon = self._last
+        for _ in range(6):
+            n, e = self.frame.to_local(lat, lon)
+            dn, de = north_m - n, east_m - e
+            if abs(dn) < self.tol_m and abs(de) < self.tol_m:
+                self._last = (lat, lon)
+                return lat, lon
+            lat += dn / self._m_per_deg_lat
+            lon += de / self._m_per_deg_lon
+        self.fallbacks += 1                  # (never seen: a jump of kilometres)
+        self._last = self.frame.to_geodetic(north_m, east_m)
+        return self._last
+
+
 class SitlShip:
     """The simulated ship with its embedded DroneCAN servo node; no clock of its own.
 
@@ -206,7 +248,7 @@ class SitlShip:
         # (a real servo, ExternalServo, is where it is: its Status says)
         if isinstance(node, CanServoNode):
             node.servo = RudderServo(node.limits, self.sim.rudder_angle_rad)
-        self.frame = LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg)
+        self.frame = WarmInverse(LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg))
         self.steps = 0
         self.node_errors = 0
 
@@ -472,7 +514,10 @@ def await_command(ship: SitlShip, bus: Any, link_now_s: float, before: int, time
         if now >= deadline or stop.is_set():
             return None
         try:
-            bus.wait(min(deadline - now, 0.05))
+            while not bus.wait(min(deadline - now, 0.05)):     # a frame: drain and look again
+                now = clock.now()
+                if now >= deadline or stop.is_set():
+                    break
         except CanBusError as err:
             log.warning("lockstep: %s", err)
             stop.wait(0.01)
@@ -642,10 +687,13 @@ def run_sitl_process(args: argparse.Namespace) -> int:
             raise ConfigError(f"--speed {args.speed}: expected > 0")
         sc = load_sim_scenario(args.scenario, parse_sets(args.set))
         limits = load_vessel(sc.vessel_path).servo
+        # lockstep: no extra Status on each command (the autopilot reads the one of each plant
+        # step, sent before the next sample; one more would only cost a send)
         node_cfg = CanServoNodeConfig(node_id=args.node_id,
                                       autopilot_node_id=args.autopilot_node_id or None,
                                       actuator_id=args.actuator_id,
-                                      command_timeout_s=args.command_timeout_s)
+                                      command_timeout_s=args.command_timeout_s,
+                                      status_on_command=not args.lockstep)
         control_period = args.control_period_s if args.control_period_s is not None else sc.controller_period_s
         if args.lockstep and not (control_period >= sc.controller_period_s - 1e-9
                                   and args.lockstep_timeout_s > 0.0):

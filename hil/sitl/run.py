@@ -92,7 +92,8 @@ class _Run:
 def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPEED,
              controller_overrides: dict[str, Any] | None = None, ports: SitlPorts | None = None,
              startup_timeout_s: float = 30.0, python: str = sys.executable,
-             lockstep: bool = False, progress: Callable[[Progress], None] | None = None) -> SitlRunResult:
+             lockstep: bool = False, progress: Callable[[Progress], None] | None = None,
+             hil_can: str | None = None) -> SitlRunResult:
     """Run one scenario with the autopilot and the simulator as separate processes.
 
     Args:
@@ -106,6 +107,9 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
             has arrived over CAN (`sim-bridge sitl --lockstep`, docs/sitl.md), as fast
             as the two processes go.
         progress: called about 5 times a second of wall time while sailing (a progress bar).
+        hil_can: hardware in the loop (docs/hil.md): the SocketCAN channel of a real servo
+            (can0); the simulator runs no servo of its own and takes the real one's Status as
+            the rudder, in real time (speed 1, no lockstep).
     Returns:
         The result (scored by hil.metrics.score like a lockstep run).
     Raises:
@@ -115,11 +119,13 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
     """
     if not (math.isfinite(speed) and speed > 0.0):
         raise ConfigError(f"SITL speed {speed}: expected > 0")
+    if hil_can is not None and (lockstep or speed != 1.0):
+        raise ConfigError("hardware in the loop: a real servo turns in real time (speed 1, no lockstep)")
     base = load_yaml(BASE_CONFIG)
     ctl_map = effective_controller(scenario, base, controller_overrides)
     cfg = controller_config(ctl_map, f"{scenario.name}: controller")
     run = _prepare(scenario, Path(out_dir).resolve(), ports or allocate_ports(), speed, ctl_map, base, python,
-                   cfg.sample_s if lockstep else None)
+                   cfg.sample_s if lockstep else None, hil_can)
     frame = LocalFrame(scenario.origin.lat_deg, scenario.origin.lon_deg)
     items = mission_items(scenario, frame, cfg.guidance.acceptance_radius_m)
     tel = Telemetry(time_offset_s=cfg.sample_s if lockstep else 0.0)
@@ -154,7 +160,8 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
 
 
 def _prepare(scenario: Scenario, out: Path, ports: SitlPorts, speed: float, ctl_map: dict[str, Any],
-             base: dict[str, Any], python: str, lockstep_period_s: float | None = None) -> _Run:
+             base: dict[str, Any], python: str, lockstep_period_s: float | None = None,
+             hil_can: str | None = None) -> _Run:
     """A fresh out directory (no old state, .tlog or truth), both config files, the processes
     (lockstep_period_s: the controller's sample_s for a lockstep run, None for free-running)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -164,17 +171,18 @@ def _prepare(scenario: Scenario, out: Path, ports: SitlPorts, speed: float, ctl_
         old.unlink()
     lockstep = lockstep_period_s is not None
     (out / "autopilot.yaml").write_text(yaml.safe_dump(autopilot_config(scenario, ports, out, ctl_map, base,
-                                                                        lockstep), sort_keys=False))
+                                                                        lockstep, hil_can), sort_keys=False))
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario_mapping(scenario), sort_keys=False))
     truth_path = out / "truth.csv"
     truth_path.unlink(missing_ok=True)
     ap = ManagedProcess("autopilot", [python, "-m", "autopilot.app", "--config", str(out / "autopilot.yaml"),
                                       "--log-level", "INFO"], out / "autopilot.log")
     pace = ["--lockstep", "--control-period-s", f"{lockstep_period_s!r}"] if lockstep else ["--speed", f"{speed:g}"]
+    bus = ["--can-channel", ports.can_group, "--can-port", str(ports.can_port)] if hil_can is None else \
+        ["--can-interface", "socketcan", "--can-channel", hil_can, "--servo", "external"]
     sim = ManagedProcess("simulator", [python, "-m", "sim_bridge.sitl", "--scenario", str(out / "scenario.yaml"),
                                        *pace, "--nav-url", f"udpout:127.0.0.1:{ports.nav_port}",
-                                       "--can-channel", ports.can_group, "--can-port", str(ports.can_port),
-                                       "--truth", str(truth_path), "--hold", "--log-level", "INFO"],
+                                       *bus, "--truth", str(truth_path), "--hold", "--log-level", "INFO"],
                          out / "sim.log", stdout_path=out / "sim-summary.json", may_finish=True)
     return _Run(out, ports, ap, sim, truth_path)
 

@@ -79,9 +79,12 @@ def effective_controller(scenario: Scenario, base: dict[str, Any],
 
 
 def autopilot_config(scenario: Scenario, ports: SitlPorts, out_dir: Path,
-                     controller: dict[str, Any], base: dict[str, Any], lockstep: bool = False) -> dict[str, Any]:
+                     controller: dict[str, Any], base: dict[str, Any], lockstep: bool = False,
+                     hil_can: str | None = None) -> dict[str, Any]:
     """configs/autopilot/sitl.yaml with this run's links, origin, bus, controller and dirs;
-    lockstep: the rudder command goes out once right after each control step (on_step)."""
+    lockstep: the rudder command goes out once right after each control step (on_step);
+    hil_can: a SocketCAN channel with a real servo on it (docs/hil.md) instead of the run's
+    udp_multicast bus."""
     cfg = copy.deepcopy(base)
     if lockstep:
         cfg.setdefault("can_servo", {})["command_timing"] = "on_step"
@@ -93,7 +96,7 @@ def autopilot_config(scenario: Scenario, ports: SitlPorts, out_dir: Path,
         origin_lat_deg=scenario.origin.lat_deg, origin_lon_deg=scenario.origin.lon_deg,
         source_sysid=NAV_SOURCE_SYSID)
     cfg["can"] = {"interface": "udp_multicast", "channel": ports.can_group, "port": ports.can_port,
-                  "hop_limit": 0}
+                  "hop_limit": 0} if hil_can is None else {"interface": "socketcan", "channel": hil_can}
     cfg["controller"] = controller
     cfg["state_dir"] = str(out_dir / "state")
     cfg["logs_dir"] = str(out_dir)

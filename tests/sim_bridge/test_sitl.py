@@ -249,3 +249,19 @@ def test_external_servo_refuses_lockstep_and_speed_up(tmp_path, capsys):
     rc = sitl.main(["--scenario", str(PAPER), "--servo", "external", "--speed", "5",
                     "--can-interface", "virtual", "--can-channel", "sitl-hil-refuse"])
     assert rc == 2 and "real time" in capsys.readouterr().err
+
+
+def test_warm_inverse_gives_the_frames_own_answer_on_the_wire():
+    # GLOBAL_POSITION_INT carries 1e-7 deg: the fast inverse must give the same integers
+    from autopilot.geo import LocalFrame
+    frame = LocalFrame(38.60, 121.90)
+    fast = sitl.WarmInverse(frame)
+    rng = np.random.default_rng(3)
+    n, e = 0.0, 100.0
+    for _ in range(300):
+        n, e = n + rng.normal(0.0, 1.0), e + rng.normal(0.0, 1.0)
+        a, b = fast.to_geodetic(n, e), frame.to_geodetic(n, e)
+        assert (round(a[0] * 1e7), round(a[1] * 1e7)) == (round(b[0] * 1e7), round(b[1] * 1e7))
+        assert frame.to_local(*a) == pytest.approx((n, e), abs=1e-5)
+    a = fast.to_geodetic(19000.0, 5000.0)                # a jump of 19 km: still exact
+    assert frame.to_local(*a) == pytest.approx((19000.0, 5000.0), abs=1e-5) and fast.fallbacks == 0

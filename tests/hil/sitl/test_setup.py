@@ -89,3 +89,22 @@ def test_no_run_out_when_the_run_ends_at_the_last_waypoint():
     sc = load_scenario(PRED, [("after_finish_s", 0.0)])
     items = mission_items(sc, LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg), 750.0)
     assert len(items) == 1 + len(sc.waypoints)
+
+
+def test_lockstep_and_hardware_in_the_loop_configs():
+    from hil.scenario import load_scenario
+    from hil.sitl.setup import BASE_CONFIG, allocate_ports, autopilot_config
+    from autopilot.configio import load_yaml
+    from pathlib import Path as _P
+    sc = load_scenario(_P(__file__).resolve().parents[3] / "configs/scenarios/paper_prediction.yaml")
+    base = load_yaml(BASE_CONFIG)
+    ports = allocate_ports()
+    free = autopilot_config(sc, ports, _P("/tmp/x"), {}, base)
+    assert free.get("can_servo", {}).get("command_timing", "periodic") == "periodic"
+    assert free["can"]["interface"] == "udp_multicast" and free["can"]["port"] == ports.can_port
+    lock = autopilot_config(sc, ports, _P("/tmp/x"), {}, base, lockstep=True)
+    assert lock["can_servo"]["command_timing"] == "on_step"
+    hil = autopilot_config(sc, ports, _P("/tmp/x"), {}, base, hil_can="can0")
+    assert hil["can"] == {"interface": "socketcan", "channel": "can0"}
+    from autopilot.config import config_from_mapping
+    assert config_from_mapping(lock, "lock").can_servo.command_timing == "on_step"
