@@ -181,6 +181,11 @@ class CanServoAdapter:
         self._clock = clock
         self._servo_clock = servo_clock
         self._last_plausible_servo_s: float | None = None   # servo_clock time of the last plausible Status
+        self._last_plausible_wall_s: float | None = None    # ... and the time given to service() then
+        # servo clock seconds per second of service() time, measured over >= 0.25 s windows (SITL
+        # free-running: the simulator's speed-up; 1 until measured, and on the boat)
+        self._speedup = 1.0
+        self._speedup_anchor: tuple[float, float] | None = None
         self._lock = threading.RLock()
         self._stats = CanServoStats()
         self._rx = wire.Receiver(cfg.node_id, self._accept, self._stats.rx)
@@ -444,16 +449,32 @@ class CanServoAdapter:
         t = self._servo_clock.now() if self._servo_clock is not None else now_s
         # a servo clock of its own that has not moved since the last plausible Status (SITL: the
         # control clock follows the simulator's position frames, and Status arrives between
-        # them) cannot time the motion: judging it with dt = 0 called a real servo 'faster than
-        # it can' (seen at the start of SITL runs); the angle limit above still applies
+        # them) cannot time the motion alone: judging it with dt = 0 called a real servo 'faster
+        # than it can' (seen at the start of SITL runs); the wall time between the receipts at
+        # the measured speed-up times it then
         standing = self._servo_clock is not None and t == self._last_plausible_servo_s
-        if fb is not None and self._last_plausible_servo_s is not None and not standing:
-            dt = max(t - self._last_plausible_servo_s, 0.0)
+        if fb is not None and self._last_plausible_servo_s is not None:
+            dt = 0.0 if standing else max(t - self._last_plausible_servo_s, 0.0)
+            if self._servo_clock is not None and self._last_plausible_wall_s is not None:
+                # the servo clock (the newest position frame) may lag the servo's own time by
+                # the frames not yet read, and more so under load: a free-running simulator's
+                # Status is of its newest instant. Time the motion by the wall time between the
+                # receipts at the measured speed-up too (a loaded host put AUTO to HOLD on
+                # 'moved 2.0 deg in 0.100 s'; docs/sitl.md, "Limits")
+                dt = max(dt, (now_s - self._last_plausible_wall_s) * self._speedup)
             allowed = cfg.feedback_rate_factor * lim.rate_max_rad_s * dt + math.radians(cfg.feedback_jump_margin_deg)
             if abs(angle_rad - fb.angle_rad) > allowed:
                 return (f"moved {math.degrees(angle_rad - fb.angle_rad):.1f} deg in {dt:.3f} s, "
                         f"faster than the {lim.rate_max_deg_s:g} deg/s servo")
         self._last_plausible_servo_s = t
+        self._last_plausible_wall_s = now_s
+        if self._servo_clock is not None:
+            anchor = self._speedup_anchor
+            if anchor is None or now_s < anchor[0]:
+                self._speedup_anchor = (now_s, t)
+            elif now_s - anchor[0] >= 0.25:
+                self._speedup = max((t - anchor[1]) / (now_s - anchor[0]), 1.0)
+                self._speedup_anchor = (now_s, t)
         return ""
 
     def _answer_node_info(self, cid: CanId, transfer_id: int, now_s: float) -> None:

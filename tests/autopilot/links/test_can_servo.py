@@ -579,3 +579,44 @@ def test_on_step_timing_sends_one_command_per_step_and_none_between(channel):
 def test_command_timing_is_checked():
     with pytest.raises(ConfigError, match="command_timing"):
         CanServoConfig(command_timing="sometimes")
+
+
+def test_a_servo_clock_lagging_the_simulator_does_not_make_a_turning_servo_implausible(channel):
+    """SITL free-running at 15x: the servo clock (the newest position frame read) lags the
+    simulator's time by up to half a second of ship time under load, while the servo's Status
+    is of the simulator's newest instant. A servo turning at its rate must pass (a loaded host
+    had 'moved 2.0 deg in 0.100 s' and the servo failsafe put AUTO to HOLD); a jump no servo
+    can make must still be refused."""
+    import random as _random
+    rnd = _random.Random(4)
+    servo_clock = ManualClock()
+    r = Rig(channel)
+    r.adapter.close()
+    r.adapter = CanServoAdapter(vbus(channel), CanServoConfig(), LIM, r.clock, servo_clock=servo_clock)
+    speed, wall_dt = 15.0, 0.01
+    try:
+        sim_t = 0.0
+        for i in range(300):                           # 3 s wall, 45 s of ship time
+            if i >= 30 and i % 50 == 0:                # after the speed-up's first 0.25 s window
+                r.adapter.command(math.radians(30.0 if (i // 50) % 2 == 0 else -30.0))
+            elif i == 0:
+                r.adapter.command(0.0)
+            r.adapter.service(r.clock.now())
+            r.node.service(r.clock.now(), wall_dt * speed)   # the servo turns in ship time
+            sim_t += wall_dt * speed
+            servo_clock.sleep_until(sim_t - rnd.uniform(0.0, 0.5))   # frames read late, by a varying lag
+            r.clock.advance(wall_dt)
+        st = r.adapter.stats
+        assert st.rx_status > 50 and st.rx_status_implausible == 0, st
+        assert CanServoFault.FEEDBACK_IMPLAUSIBLE not in r.adapter.faults
+        # a forged Status 20 deg away, 10 ms after the last: beyond any speed-up's allowance
+        forged = wire.make_status(0, r.adapter.feedback.angle_rad + math.radians(20.0))
+        for tid in (5, 6):                             # one of them differs from the node's last
+            for f in wire.encode_transfer(forged, 20, tid, 24):
+                r.sniffer.send(f)
+        r.clock.advance(wall_dt)
+        servo_clock.sleep_until(sim_t + wall_dt * speed)
+        r.adapter.service(r.clock.now())
+        assert r.adapter.stats.rx_status_implausible >= 1
+    finally:
+        r.close()
