@@ -3,6 +3,7 @@
     sim-bridge sitl --scenario FILE.yaml [--speed 12] [--nav-url udpout:127.0.0.1:14660]
         [--can-channel ff01::6472:6f6e:6563:616e --can-port 43200] [--truth truth.csv]
         [--hold] [--duration-s S] [--set dotted.key=value ...]
+        [--lockstep [--control-period-s P] [--lockstep-timeout-s 2]] [--servo embedded|external]
 
 One process, one loop:
 
@@ -21,6 +22,14 @@ the servo node for its link timing (Status rate, command timeout: the CAN peers 
 those in real time, as the autopilot's adapter does). The servo's motion is stepped by
 the plant step, so the ship's rudder is exactly the node's angle: what went over the
 bus, rate- and angle-limited by the vessel's steering gear.
+
+With `--lockstep` (run_lockstep_loop) there is no pacing: after each sample on the
+autopilot's control grid the loop waits for the first ArrayCommand after it (the
+autopilot's `can_servo.command_timing: on_step`), then steps; a missing one is counted and
+stepped over after a wall-clock timeout; the servo node's timing runs on simulated time
+(docs/sitl.md, "Lockstep over the links"). With `--servo external` no node is embedded: a
+real servo on the bus (socketcan can0) answers the autopilot and its Status is the rudder
+(ExternalServo, docs/hil.md).
 
 A scenario file is shared with `hil`; this module reads the sections the simulator
 owns (vessel, seed, steps, initial state, sensors, environment, origin, duration) and

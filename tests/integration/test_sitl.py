@@ -252,7 +252,7 @@ def test_hil_sitl_waits_for_a_ground_station_that_uploads_arms_and_sees_the_ship
             gcs.arm()
             gcs.set_mode("AUTO")
             n0 = len(positions)
-            gcs.pump(5.0)                                                    # ~100 s of ship time
+            gcs.pump(8.0)                                                    # ~160 s of ship time at 20x
             t, lat, lon = positions[-1]
             assert len(positions) > n0 and t > 20_000
             north, _east = frame.to_local(lat * 1e-7, lon * 1e-7)
