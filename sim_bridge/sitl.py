@@ -3,6 +3,7 @@
     sim-bridge sitl --scenario FILE.yaml [--speed 12] [--nav-url udpout:127.0.0.1:14660]
         [--can-channel ff01::6472:6f6e:6563:616e --can-port 43200] [--truth truth.csv]
         [--hold] [--duration-s S] [--set dotted.key=value ...]
+        [--lockstep [--control-period-s P] [--lockstep-timeout-s 2]] [--servo embedded|external]
 
 One process, one loop:
 
@@ -21,6 +22,14 @@ the servo node for its link timing (Status rate, command timeout: the CAN peers 
 those in real time, as the autopilot's adapter does). The servo's motion is stepped by
 the plant step, so the ship's rudder is exactly the node's angle: what went over the
 bus, rate- and angle-limited by the vessel's steering gear.
+
+With `--lockstep` (run_lockstep_loop) there is no pacing: after each sample on the
+autopilot's control grid the loop waits for the first ArrayCommand after it (the
+autopilot's `can_servo.command_timing: on_step`), then steps; a missing one is counted and
+stepped over after a wall-clock timeout; the servo node's timing runs on simulated time
+(docs/sitl.md, "Lockstep over the links"). With `--servo external` no node is embedded: a
+real servo on the bus (socketcan can0) answers the autopilot and its Status is the rudder
+(ExternalServo, docs/hil.md).
 
 A scenario file is shared with `hil`; this module reads the sections the simulator
 owns (vessel, seed, steps, initial state, sensors, environment, origin, duration) and
@@ -52,6 +61,7 @@ import numpy as np
 
 from autopilot.clock import Clock, MonotonicClock
 from autopilot.configio import ConfigError, parse_sets
+from autopilot import dronecan_wire as wire
 from autopilot.dronecan_wire import CanBusError, open_can_bus
 from autopilot.geo import LocalFrame
 from autopilot.types import NavState
@@ -77,6 +87,160 @@ MAX_LAG_S = 1.0               # wall: further behind the schedule than this, res
 PROGRESS_EVERY_S = 300.0      # simulated: one INFO line
 
 
+@dataclass
+class ExternalServoStats:
+    """Counters of a real servo's traffic as the simulator sees it (hardware in the loop)."""
+
+    rx: wire.RxCounters = dataclasses.field(default_factory=wire.RxCounters)
+    status: int = 0              # Status of our actuator with a finite position
+    status_rejected: int = 0     # beyond the angle limit + 5 deg, or not finite
+    commands: int = 0            # the autopilot's ArrayCommand entries for our actuator
+    timeouts: int = 0            # Status silence beyond status_timeout_s entered
+
+
+class ExternalServo:
+    """A real DroneCAN servo on the bus in place of the embedded node (hardware in the
+    loop, docs/hil.md): its Status position is the ship's rudder angle; the autopilot's
+    ArrayCommand is only recorded (the servo obeys it itself).
+
+    Offers what SitlShip uses of a CanServoNode: angle_rad, servo.command_rad, stats,
+    timed_out, service(now_s, dt), limits, close().
+
+    Args:
+        bus: the open WireBus (can0). limits: the vessel's servo limits (plausibility).
+        servo_node_id: the servo's node id. autopilot_node_id: the commanding node.
+        actuator_id: the servo's actuator. status_timeout_s: wall silence -> timed_out.
+        starboard_positive: the wire's sign convention (as the autopilot's can_servo).
+        initial_rad: the angle assumed before the first Status.
+    """
+
+    def __init__(self, bus: Any, limits: Any, servo_node_id: int = 20, autopilot_node_id: int = 10,
+                 actuator_id: int = 0, status_timeout_s: float = 0.5, starboard_positive: bool = True,
+                 initial_rad: float = 0.0) -> None:
+        self._bus = bus
+        self.limits = limits
+        self._servo_id, self._ap_id, self._actuator = servo_node_id, autopilot_node_id, actuator_id
+        self._timeout_s = status_timeout_s
+        self._sign = 1.0 if starboard_positive else -1.0
+        self._stats = ExternalServoStats()
+        self._rx = wire.Receiver(0, self._accept, self._stats.rx)
+        self.servo = RudderServo(limits, initial_rad)      # command_rad: the last command seen
+        self._angle_rad = initial_rad
+        self._last_status_s: float | None = None
+        self._timed_out = False
+        self._closed = False
+
+    @property
+    def angle_rad(self) -> float:
+        """The real servo's last reported angle [rad], positive to starboard."""
+        return self._angle_rad
+
+    @property
+    def timed_out(self) -> bool:
+        return self._timed_out
+
+    @property
+    def stats(self) -> ExternalServoStats:
+        return dataclasses.replace(self._stats, rx=dataclasses.replace(self._stats.rx))
+
+    def _accept(self, cid: Any) -> bool:
+        if cid.service:
+            return False
+        return (cid.source_node_id == self._servo_id and cid.data_type_id == wire.DTID_ACTUATOR_STATUS) or \
+            (cid.source_node_id == self._ap_id and cid.data_type_id == wire.DTID_ARRAY_COMMAND)
+
+    def service(self, now_s: float, dt: float) -> None:
+        """Drain the bus (dt unused: the real servo moves in real time)."""
+        for _ in range(1000):
+            msg = self._bus.recv(0.0)
+            if msg is None:
+                break
+            got = self._rx.feed(msg, now_s)
+            if got is not None:
+                self._handle(got, now_s)
+        if self._last_status_s is not None and not self._timed_out and \
+                now_s - self._last_status_s > self._timeout_s:
+            self._timed_out = True
+            self._stats.timeouts += 1
+            log.warning("real servo: no Status for %.2f s, keeping %.2f deg", now_s - self._last_status_s,
+                        math.degrees(self._angle_rad))
+
+    def _handle(self, got: Any, now_s: float) -> None:
+        if got.can_id.data_type_id == wire.DTID_ARRAY_COMMAND:
+            for actuator_id, ctype, value in wire.array_command_entries(got.payload):
+                if actuator_id == self._actuator and math.isfinite(value):
+                    self._stats.commands += 1
+                    rad = value * self.limits.angle_max_rad if ctype == wire.COMMAND_TYPE_UNITLESS else value
+                    self.servo.command_rad = self._sign * rad
+            return
+        st = got.payload
+        if int(st.actuator_id) != self._actuator:
+            return
+        pos = self._sign * float(st.position)
+        if not math.isfinite(pos) or abs(pos) > self.limits.angle_max_rad + math.radians(5.0):
+            self._stats.status_rejected += 1
+            return
+        self._stats.status += 1
+        self._angle_rad = pos
+        self._last_status_s = now_s
+        if self._timed_out:
+            log.info("real servo: Status back")
+            self._timed_out = False
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._bus.close()
+
+    def __enter__(self) -> "ExternalServo":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class WarmInverse:
+    """LocalFrame.to_geodetic by Newton's method on to_local, warm-started at the last answer.
+
+    The ship moves under a metre per sample, so one or two evaluations of to_local (about
+    0.1 ms) replace pymap3d's iterated ned2geodetic (about 1 ms, two or more numpy-heavy
+    calls): the simulator's largest cost per sample in a lockstep run. The answer meets
+    to_local(lat, lon) == (north, east) within tol_m, as the frame's own inverse does.
+
+    Args:
+        frame: the scenario's LocalFrame. tol_m: residual accepted [m].
+    """
+
+    def __init__(self, frame: LocalFrame, tol_m: float = 1e-6) -> None:
+        self.frame = frame
+        self.tol_m = tol_m
+        self._last: tuple[float, float] | None = None
+        lat0 = math.radians(frame.lat0_deg)
+        # metres per degree at the origin (WGS-84 meridian and prime-vertical radii)
+        a, e2 = 6378137.0, 6.69437999014e-3
+        w = math.sqrt(1.0 - e2 * math.sin(lat0) ** 2)
+        self._m_per_deg_lat = math.radians(a * (1.0 - e2) / w ** 3)
+        self._m_per_deg_lon = math.radians(a / w * math.cos(lat0))
+        self.fallbacks = 0
+
+    def to_geodetic(self, north_m: float, east_m: float) -> tuple[float, float]:
+        if self._last is None:
+            self._last = self.frame.to_geodetic(north_m, east_m)
+            return self._last
+        lat, lon = self._last
+        for _ in range(6):
+            n, e = self.frame.to_local(lat, lon)
+            dn, de = north_m - n, east_m - e
+            if abs(dn) < self.tol_m and abs(de) < self.tol_m:
+                self._last = (lat, lon)
+                return lat, lon
+            lat += dn / self._m_per_deg_lat
+            lon += de / self._m_per_deg_lon
+        self.fallbacks += 1                  # (never seen: a jump of kilometres)
+        self._last = self.frame.to_geodetic(north_m, east_m)
+        return self._last
+
+
 class SitlShip:
     """The simulated ship with its embedded DroneCAN servo node; no clock of its own.
 
@@ -90,8 +254,10 @@ class SitlShip:
         self.sim = build_simulator(sc, self.rng)     # the environment draws from rng first
         self.node = node
         # the node's servo is the steering gear: start it where the scenario puts the rudder
-        node.servo = RudderServo(node.limits, self.sim.rudder_angle_rad)
-        self.frame = LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg)
+        # (a real servo, ExternalServo, is where it is: its Status says)
+        if isinstance(node, CanServoNode):
+            node.servo = RudderServo(node.limits, self.sim.rudder_angle_rad)
+        self.frame = WarmInverse(LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg))
         self.steps = 0
         self.node_errors = 0
 
@@ -292,6 +458,175 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
     return st
 
 
+# -- lockstep over the links ---------------------------------------------------------------
+
+@dataclass
+class LockstepStats(LoopStats):
+    """Counters of the lockstep loop: LoopStats plus the command matching (docs/sitl.md)."""
+
+    awaited: int = 0             # samples on the control grid: each awaits one ArrayCommand
+    answered: int = 0            # ... answered by a command within the timeout
+    missed: int = 0              # ... not answered: stepped on the last rudder after the timeout
+    unawaited_commands: int = 0  # commands that arrived while no sample awaited one
+    wait_wall_s: float = 0.0     # wall time spent waiting for the autopilot, in all
+    max_wait_s: float = 0.0      # wall, longest wait for one command
+
+
+def on_control_grid(t_s: float, control_period_s: float) -> bool:
+    """True when a sample at t_s [s] triggers a control step of an autopilot stepping every
+    control_period_s of the same clock from t = 0 (within 1 us: time_boot_ms is whole ms)."""
+    k = round(t_s / control_period_s)
+    return k >= 1 and abs(t_s - k * control_period_s) < 1e-6
+
+
+class LinkTime:
+    """The servo node's link clock in lockstep: wall time while held, then simulated time
+    (continuing from where the hold ended, so the node's schedules never jump back).
+
+    Args:
+        clock: the wall clock.
+    """
+
+    def __init__(self, clock: Clock) -> None:
+        self._clock = clock
+        self._wall0 = clock.now()
+        self._released_at: float | None = None
+
+    def release(self) -> None:
+        self._released_at = self._clock.now() - self._wall0
+
+    def now(self, sim_t_s: float) -> float:
+        if self._released_at is None:
+            return self._clock.now() - self._wall0
+        return self._released_at + sim_t_s
+
+
+def await_command(ship: SitlShip, bus: Any, link_now_s: float, before: int, timeout_s: float,
+                  stop: threading.Event, clock: Clock) -> float | None:
+    """Drain the bus until the servo node has accepted a command beyond `before`.
+
+    Args:
+        ship: the ship (its node drains the bus, dt = 0: the rudder does not move).
+        bus: the node's WireBus (wait()). link_now_s: the node's link time [s].
+        before: the node's command count when the sample went out. timeout_s: wall [s].
+        stop: set to give up at once. clock: the wall clock.
+    Returns:
+        The wall time waited [s], or None on a timeout (or stop).
+    """
+    t0 = clock.now()
+    deadline = t0 + timeout_s
+    while True:
+        ship.service_links(link_now_s)
+        if ship.node.stats.commands > before:
+            return clock.now() - t0
+        now = clock.now()
+        if now >= deadline or stop.is_set():
+            return None
+        try:
+            while not bus.wait(min(deadline - now, 0.05)):     # a frame: drain and look again
+                now = clock.now()
+                if now >= deadline or stop.is_set():
+                    break
+        except CanBusError as err:
+            log.warning("lockstep: %s", err)
+            stop.wait(0.01)
+
+
+def run_lockstep_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, bus: Any,
+                      duration_s: float, stop: threading.Event, start: threading.Event,
+                      clock: Clock, control_period_s: float, timeout_s: float = 2.0,
+                      wait_for_autopilot: bool = True) -> LockstepStats:
+    """Run the ship in lockstep with the autopilot over the links (docs/sitl.md, "Lockstep").
+
+    Time: held, the t = 0 sample goes out stamped 0 (the autopilot's first fix; a mission's
+    AUTO entry seeds its controller from it, as hil.lockstep's reset); released, the sample
+    of simulated time t goes out stamped t + control_period_s, so the autopilot's first
+    control step takes the sample of t = 0 with dt = one period, as hil.lockstep's first
+    update (the autopilot stepped on the held instant already). Telemetry stamps are then
+    simulated time + control_period_s (hil.sitl subtracts it).
+
+    Sample k goes out over MAVLink; when it is on the control grid (on_control_grid), the
+    loop waits for the first ArrayCommand the node accepts after it (the autopilot, with
+    `can_servo.command_timing: on_step`, sends exactly one right after each control step
+    and none otherwise), then steps. No command within timeout_s (wall): counted in
+    `missed`, the ship steps on the last rudder. The node's link timing (Status rate,
+    command timeout) runs on LinkTime: simulated time once released.
+
+    Args:
+        ship, out, truth: the parts. bus: the node's WireBus. duration_s: simulated end [s].
+        stop: set to end. start: set to release the hold (set before the call for none).
+        clock: the wall clock. control_period_s: the autopilot's controller.sample_s [s].
+        timeout_s: wall time to wait for one command [s].
+        wait_for_autopilot: without a hold, also stay at t = 0 until the autopilot's
+            adapter is heard on the bus (its SafetyState), so no sample goes unanswered.
+    Returns:
+        The loop's counters.
+    """
+    st = LockstepStats()
+    link = LinkTime(clock)
+    # no command timeout while held and until the autopilot's first answer: its control
+    # clock stands still with the simulator's, so it sends nothing then (on_step)
+    node_cfg = ship.node.cfg
+    ship.node.cfg = dataclasses.replace(node_cfg, command_timeout_s=math.inf)
+    first = ship.sample()            # two samples at t = 0, as run_loop (noise sequence)
+    next_frame = clock.now()
+    while not stop.is_set() and not (start.is_set() and
+                                     (not wait_for_autopilot or ship.node.safety_off is not None)):
+        now = clock.now()
+        ship.service_links(link.now(0.0))
+        if now >= next_frame:
+            out.send(first, ship.frame)
+            next_frame = now + HOLD_FRAME_PERIOD_S
+        try:
+            bus.wait(0.01)
+        except CanBusError:
+            stop.wait(0.01)
+    if stop.is_set():
+        return st
+    link.release()
+    log.info("released at t = %.1f s, lockstep, control period %.3f s", ship.t_s, control_period_s)
+    wall_start = clock.now()
+    next_progress = PROGRESS_EVERY_S
+    while not stop.is_set() and ship.t_s < duration_s - 1e-9:
+        t = ship.t_s
+        link_now = link.now(t)
+        if ship.at_sample:
+            # stamped one control period on (STAMP_OFFSET): the held t = 0 instant was the
+            # autopilot's (reset at AUTO entry), this sample its first step, as lockstep's
+            nav = dataclasses.replace(ship.sample(), stamp_s=t + control_period_s)
+            awaiting = on_control_grid(t + control_period_s, control_period_s)
+            ship.service_links(link_now)             # what arrived unasked is not the answer
+            before = ship.node.stats.commands
+            out.send(nav, ship.frame)
+            st.samples += 1
+            if awaiting:
+                st.awaited += 1
+                waited = await_command(ship, bus, link_now, before, timeout_s, stop, clock)
+                if waited is None:
+                    if stop.is_set():
+                        break
+                    st.missed += 1
+                    if st.missed <= 5 or st.missed % 100 == 0:
+                        log.warning("lockstep: no command for the sample at t = %.1f s within %.1f s "
+                                    "wall (%d so far): stepping on the last rudder", t, timeout_s, st.missed)
+                else:
+                    if st.answered == 0:
+                        ship.node.cfg = node_cfg             # simulated time from here on
+                    st.answered += 1
+                    st.wait_wall_s += waited
+                    st.max_wait_s = max(st.max_wait_s, waited)
+            truth.write(ship.truth_row())                # with the command computed from it
+        ship.step(link_now)
+        if ship.t_s >= next_progress:
+            next_progress += PROGRESS_EVERY_S
+            log.info("t = %.0f s, %d commands awaited, %d missed", ship.t_s, st.awaited, st.missed)
+    st.steps = ship.steps
+    st.sim_s = ship.t_s
+    st.wall_s = clock.now() - wall_start
+    st.unawaited_commands = max(ship.node.stats.commands - st.answered, 0)
+    return st
+
+
 # -- command line ---------------------------------------------------------------------------
 
 def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -316,10 +651,22 @@ def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="accept commands only from this node (0: any)")
     p.add_argument("--actuator-id", type=int, default=_NODE.actuator_id)
     p.add_argument("--command-timeout-s", type=float, default=_NODE.command_timeout_s,
-                   help="wall seconds without a command before the servo holds its angle")
+                   help="seconds without a command before the servo holds its angle (wall; "
+                        "simulated with --lockstep)")
     p.add_argument("--truth", default=None, help="write the truth CSV here")
     p.add_argument("--hold", action="store_true",
                    help="keep time at 0 (sending the t = 0 sample) until SIGUSR1")
+    p.add_argument("--servo", choices=["embedded", "external"], default="embedded",
+                   help="external: no simulated servo node; a real servo on the bus (socketcan can0) "
+                        "answers the autopilot and its Status is the ship's rudder (docs/hil.md)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="step only when the autopilot's command for the sample has arrived over "
+                        "CAN (no pacing; docs/sitl.md, 'Lockstep over the links')")
+    p.add_argument("--control-period-s", type=float, default=None,
+                   help="lockstep: the autopilot's controller.sample_s; samples on its grid await "
+                        "a command (default: the scenario's controller_period_s)")
+    p.add_argument("--lockstep-timeout-s", type=float, default=2.0,
+                   help="lockstep: wall seconds to wait for one command, then step on the last rudder")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -343,38 +690,57 @@ def run_sitl_process(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGUSR1, lambda *_: start.set())
     if not args.hold:
         start.set()
-    out = node = None
+    out = node = bus = None
     try:
         if not args.speed > 0.0:
             raise ConfigError(f"--speed {args.speed}: expected > 0")
         sc = load_sim_scenario(args.scenario, parse_sets(args.set))
         limits = load_vessel(sc.vessel_path).servo
+        # lockstep: no extra Status on each command (the autopilot reads the one of each plant
+        # step, sent before the next sample; one more would only cost a send)
         node_cfg = CanServoNodeConfig(node_id=args.node_id,
                                       autopilot_node_id=args.autopilot_node_id or None,
                                       actuator_id=args.actuator_id,
-                                      command_timeout_s=args.command_timeout_s)
+                                      command_timeout_s=args.command_timeout_s,
+                                      status_on_command=not args.lockstep)
+        control_period = args.control_period_s if args.control_period_s is not None else sc.controller_period_s
+        if args.lockstep and not (control_period >= sc.controller_period_s - 1e-9
+                                  and args.lockstep_timeout_s > 0.0):
+            raise ConfigError(f"--control-period-s {control_period}: expected >= the sample period "
+                              f"{sc.controller_period_s}; --lockstep-timeout-s > 0")
         out = NavOutput(args.nav_url)
-        node = CanServoNode(open_can_bus(args.can_interface, args.can_channel, args.can_port,
-                                         args.can_hop_limit, args.can_log), node_cfg, limits)
+        bus = open_can_bus(args.can_interface, args.can_channel, args.can_port, args.can_hop_limit,
+                           args.can_log)
+        if args.servo == "external":
+            if args.lockstep or args.speed != 1.0:
+                raise ConfigError("--servo external: a real servo turns in real time; use --speed 1, no --lockstep")
+            node = ExternalServo(bus, limits, args.node_id, args.autopilot_node_id or 10, args.actuator_id,
+                                 initial_rad=math.radians(sc.initial.rudder_deg))
+        else:
+            node = CanServoNode(bus, node_cfg, limits)
         ship = SitlShip(sc, node)        # builds the environment: its section is checked here
     except (ConfigError, CanBusError) as err:
         print(f"sim-bridge sitl: {err}", file=sys.stderr)
-        for part in (node, out):
+        for part in (node or bus, out):
             if part is not None:
                 part.close()
         return 2
     truth = TruthWriter(Path(args.truth) if args.truth else None)
     duration = args.duration_s if args.duration_s is not None else sc.duration_s
-    log.info("scenario %s, seed %d, speed %.1fx, nav to %s, CAN %s %s:%s, origin %.6f %.6f",
-             args.scenario, sc.seed, args.speed, args.nav_url, args.can_interface, args.can_channel,
+    log.info("scenario %s, seed %d, %s, nav to %s, CAN %s %s:%s, origin %.6f %.6f",
+             args.scenario, sc.seed, "lockstep" if args.lockstep else f"speed {args.speed:.1f}x", args.nav_url, args.can_interface, args.can_channel,
              args.can_port, sc.origin.lat_deg, sc.origin.lon_deg)
     with node:
         try:
-            stats = run_loop(ship, out, truth, args.speed, duration, stop, start, MonotonicClock())
+            if args.lockstep:
+                stats: LoopStats = run_lockstep_loop(ship, out, truth, bus, duration, stop, start,
+                                                     MonotonicClock(), control_period, args.lockstep_timeout_s)
+            else:
+                stats = run_loop(ship, out, truth, args.speed, duration, stop, start, MonotonicClock())
         finally:
             truth.close()
             out.close()
-        summary = {"loop": dataclasses.asdict(stats), "nav_samples_sent": out.samples,
+        summary = {"loop": dataclasses.asdict(stats), "lockstep": bool(args.lockstep), "nav_samples_sent": out.samples,
                    "nav_send_errors": out.send_errors, "node_errors": ship.node_errors,
                    "truth_rows": truth.rows, "rudder_deg": math.degrees(node.angle_rad),
                    "servo": dataclasses.asdict(node.stats)}

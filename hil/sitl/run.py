@@ -91,15 +91,25 @@ class _Run:
 
 def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPEED,
              controller_overrides: dict[str, Any] | None = None, ports: SitlPorts | None = None,
-             startup_timeout_s: float = 30.0, python: str = sys.executable) -> SitlRunResult:
+             startup_timeout_s: float = 30.0, python: str = sys.executable,
+             lockstep: bool = False, progress: Callable[[Progress], None] | None = None,
+             hil_can: str | None = None) -> SitlRunResult:
     """Run one scenario with the autopilot and the simulator as separate processes.
 
     Args:
         scenario: the scenario. out_dir: where config, logs, .tlog, truth go.
-        speed: simulated seconds per wall second. controller_overrides: laid over the
+        speed: simulated seconds per wall second (free-running; ignored with lockstep).
+            controller_overrides: laid over the
             scenario's controller section (as run_lockstep). ports: this run's ports
             (default: allocate_ports()). startup_timeout_s: wall time allowed for each of
             heartbeat and first position. python: interpreter for the children.
+        lockstep: the simulator steps only when the autopilot's command for the sample
+            has arrived over CAN (`sim-bridge sitl --lockstep`, docs/sitl.md), as fast
+            as the two processes go.
+        progress: called about 5 times a second of wall time while sailing (a progress bar).
+        hil_can: hardware in the loop (docs/hil.md): the SocketCAN channel of a real servo
+            (can0); the simulator runs no servo of its own and takes the real one's Status as
+            the rudder, in real time (speed 1, no lockstep).
     Returns:
         The result (scored by hil.metrics.score like a lockstep run).
     Raises:
@@ -109,13 +119,16 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
     """
     if not (math.isfinite(speed) and speed > 0.0):
         raise ConfigError(f"SITL speed {speed}: expected > 0")
+    if hil_can is not None and (lockstep or speed != 1.0):
+        raise ConfigError("hardware in the loop: a real servo turns in real time (speed 1, no lockstep)")
     base = load_yaml(BASE_CONFIG)
     ctl_map = effective_controller(scenario, base, controller_overrides)
     cfg = controller_config(ctl_map, f"{scenario.name}: controller")
-    run = _prepare(scenario, Path(out_dir).resolve(), ports or allocate_ports(), speed, ctl_map, base, python)
+    run = _prepare(scenario, Path(out_dir).resolve(), ports or allocate_ports(), speed, ctl_map, base, python,
+                   cfg.sample_s if lockstep else None, hil_can)
     frame = LocalFrame(scenario.origin.lat_deg, scenario.origin.lon_deg)
     items = mission_items(scenario, frame, cfg.guidance.acceptance_radius_m)
-    tel = Telemetry()
+    tel = Telemetry(time_offset_s=cfg.sample_s if lockstep else 0.0)
     gcs: GroundStation | None = None
     run.wall0_s = time.monotonic()
     try:
@@ -128,8 +141,8 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
         _start_mission(gcs, tel, run, items, startup_timeout_s)
         run.sim.signal(signal.SIGUSR1)                   # time starts
         run.released_s = time.monotonic()
-        log.info("SITL %s released at %.1fx", scenario.name, speed)
-        _sail(gcs, tel, run, scenario)
+        log.info("SITL %s released, %s", scenario.name, "lockstep" if lockstep else f"{speed:.1f}x")
+        _sail(gcs, tel, run, scenario, progress)
         run.end_s = time.monotonic()
         run.cpu_s = {"autopilot": run.ap.cpu_s(), "simulator": run.sim.cpu_s()}
     except GcsError as err:
@@ -143,28 +156,33 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
         if rc != 0:
             raise SitlError(f"{proc.name} did not stop cleanly (exit code {proc.returncode}); see "
                             f"{proc.log_path}: {proc.tail()}")
-    return _result(scenario, cfg, tel, run, speed)
+    return _result(scenario, cfg, tel, run, None if lockstep else speed)
 
 
 def _prepare(scenario: Scenario, out: Path, ports: SitlPorts, speed: float, ctl_map: dict[str, Any],
-             base: dict[str, Any], python: str) -> _Run:
-    """A fresh out directory (no old state, .tlog or truth), both config files, the processes."""
+             base: dict[str, Any], python: str, lockstep_period_s: float | None = None,
+             hil_can: str | None = None) -> _Run:
+    """A fresh out directory (no old state, .tlog or truth), both config files, the processes
+    (lockstep_period_s: the controller's sample_s for a lockstep run, None for free-running)."""
     out.mkdir(parents=True, exist_ok=True)
     for f in ("mission.json", "params.json"):       # a fresh vehicle every run
         (out / "state" / f).unlink(missing_ok=True)
     for old in out.glob("autopilot-*.tlog"):
         old.unlink()
-    (out / "autopilot.yaml").write_text(yaml.safe_dump(autopilot_config(scenario, ports, out, ctl_map, base),
-                                                       sort_keys=False))
+    lockstep = lockstep_period_s is not None
+    (out / "autopilot.yaml").write_text(yaml.safe_dump(autopilot_config(scenario, ports, out, ctl_map, base,
+                                                                        lockstep, hil_can), sort_keys=False))
     (out / "scenario.yaml").write_text(yaml.safe_dump(scenario_mapping(scenario), sort_keys=False))
     truth_path = out / "truth.csv"
     truth_path.unlink(missing_ok=True)
     ap = ManagedProcess("autopilot", [python, "-m", "autopilot.app", "--config", str(out / "autopilot.yaml"),
                                       "--log-level", "INFO"], out / "autopilot.log")
+    pace = ["--lockstep", "--control-period-s", f"{lockstep_period_s!r}"] if lockstep else ["--speed", f"{speed:g}"]
+    bus = ["--can-channel", ports.can_group, "--can-port", str(ports.can_port)] if hil_can is None else \
+        ["--can-interface", "socketcan", "--can-channel", hil_can, "--servo", "external"]
     sim = ManagedProcess("simulator", [python, "-m", "sim_bridge.sitl", "--scenario", str(out / "scenario.yaml"),
-                                       "--speed", f"{speed:g}", "--nav-url", f"udpout:127.0.0.1:{ports.nav_port}",
-                                       "--can-channel", ports.can_group, "--can-port", str(ports.can_port),
-                                       "--truth", str(truth_path), "--hold", "--log-level", "INFO"],
+                                       *pace, "--nav-url", f"udpout:127.0.0.1:{ports.nav_port}",
+                                       *bus, "--truth", str(truth_path), "--hold", "--log-level", "INFO"],
                          out / "sim.log", stdout_path=out / "sim-summary.json", may_finish=True)
     return _Run(out, ports, ap, sim, truth_path)
 
@@ -197,7 +215,36 @@ def _start_mission(gcs: GroundStation, tel: Telemetry, run: _Run, items: list[An
     _wait(gcs, "autopilot not armed in AUTO", lambda: tel.armed and tel.mode == 10, 5.0, run.ap)
 
 
-def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario) -> None:
+@dataclass(frozen=True)
+class Progress:
+    """Where a run is (for a progress bar): simulated time, waypoint, cross-track, speed-up."""
+
+    t_s: float                 # simulated time
+    expected_s: float          # estimated end of the run [s simulated] (path length / speed)
+    waypoint: int              # the active waypoint, 1..waypoints (the path start is 0)
+    waypoints: int
+    cross_track_m: float | None
+    speedup: float | None      # simulated seconds per wall second since the release
+
+
+def expected_duration_s(scenario: Scenario) -> float:
+    """Path length at the initial speed plus after_finish_s, within duration_s (an estimate)."""
+    wps = scenario.waypoints
+    length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(wps, wps[1:]))
+    est = length / max(abs(scenario.initial.u_mps), 0.5) + scenario.after_finish_s
+    return min(est, scenario.duration_s)
+
+
+def _progress(tel: Telemetry, run: _Run, scenario: Scenario) -> Progress:
+    seq = tel.current[-1][1] if tel.current else 2
+    wall = time.monotonic() - run.released_s if run.released_s is not None else 0.0
+    return Progress(tel.last_t_s, expected_duration_s(scenario), min(max(seq - 1, 1), len(scenario.waypoints) - 1),
+                    len(scenario.waypoints) - 1, tel.xtrack[-1][1] if tel.xtrack else None,
+                    tel.last_t_s / wall if wall > 0.5 else None)
+
+
+def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario,
+          progress: Callable[[Progress], None] | None = None) -> None:
     """Record until after_finish_s past the last waypoint, or duration_s, or the simulator ends.
 
     Raises:
@@ -207,6 +254,8 @@ def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario) -> 
     last_progress = (tel.last_t_s, time.monotonic())
     while True:
         gcs.pump(0.2)
+        if progress is not None:
+            progress(_progress(tel, run, scenario))
         now = time.monotonic()
         if tel.last_t_s > last_progress[0]:
             last_progress = (tel.last_t_s, now)
@@ -225,8 +274,9 @@ def _sail(gcs: GroundStation, tel: Telemetry, run: _Run, scenario: Scenario) -> 
             return
 
 
-def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: float) -> SitlRunResult:
-    """Cut the truth at the end of the scored span, merge, and collect the run's counters."""
+def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: float | None) -> SitlRunResult:
+    """Cut the truth at the end of the scored span, merge, and collect the run's counters
+    (speed: None for a lockstep run; metrics.json sitl.speed is then the speed achieved)."""
     wall_total = time.monotonic() - run.wall0_s
     truth = read_truth(run.truth_path)
     last_seq = len(scenario.waypoints)
@@ -251,8 +301,11 @@ def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: floa
     else:
         loop_wall = wall_total
     ports = run.ports
+    achieved = (loop["sim_s"] / loop["wall_s"]) if loop.get("wall_s") and loop.get("sim_s") else None
     sitl = {
-        "speed": speed,
+        "mode": "free-running" if speed is not None else "lockstep",
+        "speed": speed if speed is not None else achieved,
+        "speed_achieved": achieved,
         "wall_total_s": wall_total,
         "ports": {"gcs": ports.gcs_port, "gcs2": ports.gcs2_port, "nav": ports.nav_port,
                   "can": ports.can_port, "can_group": ports.can_group},

@@ -105,3 +105,163 @@ def test_link_defaults_are_those_of_the_sitl_autopilot_config():
     servo = ap.get("can_servo", {})
     assert args.node_id == servo.get("servo_node_id", CanServoConfig().servo_node_id)
     assert args.autopilot_node_id == servo.get("node_id", CanServoConfig().node_id)
+
+
+@pytest.mark.parametrize("t_s, period_s, expected", [
+    (0.0, 0.1, False),            # stamp 0 is the held instant: never awaited
+    (0.3, 0.1, True),             # 0.3 != 3 * 0.1 in floats: on the grid all the same
+    (0.30000000000000004, 0.1, True),
+    (0.2, 0.2, True), (0.3, 0.2, False), (0.4, 0.2, True),
+    (12.345, 0.1, False),
+])
+def test_the_control_grid_decides_which_samples_await_a_command(t_s, period_s, expected):
+    assert sitl.on_control_grid(t_s, period_s) is expected
+
+
+class FakeAutopilot:
+    """Answers each nav sample on the control grid with a command computed from its time
+    (unitless = time_boot_ms / 1e5), except the samples at the times in `silent_at_ms`."""
+
+    def __init__(self, port: int, channel: str, period_ms: int, silent_at_ms: set[int]) -> None:
+        import threading
+        from autopilot.mavlink_wire import mavutil
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+        self.bus = wire.open_can_bus("virtual", channel)
+        self.tids = wire.TransferIdCounter()
+        self.period_ms, self.silent = period_ms, silent_at_ms
+        self.halt = threading.Event()
+        self.answered: list[int] = []
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self) -> None:
+        seen = -1
+        while not self.halt.is_set():
+            msg = self.conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.05)
+            if msg is None or msg.time_boot_ms <= seen:
+                continue
+            seen = msg.time_boot_ms
+            if seen % self.period_ms or seen in self.silent:
+                continue
+            cmd = wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, seen / 1e5)])
+            for f in wire.encode_transfer(cmd, 10, self.tids.next("cmd"), 8):
+                self.bus.send(f)
+            self.answered.append(seen)
+
+    def close(self) -> None:
+        self.halt.set()
+        self.thread.join(2.0)
+        self.conn.close()
+        self.bus.close()
+
+
+@pytest.mark.parametrize("period_s", [0.1, 0.2])
+def test_lockstep_steps_each_sample_with_the_command_computed_from_it(tmp_path, period_s):
+    import csv
+    import socket
+    import threading
+
+    from autopilot.clock import MonotonicClock
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    channel = f"sitl-lockstep-{period_s}"
+    sc = sitl.load_sim_scenario(PAPER, [("environment", {}), ("sensors", {})])
+    bus = wire.open_can_bus("virtual", channel)
+    from autopilot.types import ServoLimits
+    node = CanServoNode(bus, CanServoNodeConfig(), ServoLimits(35.0, 5.0))
+    ship = sitl.SitlShip(sc, node)
+    ap = FakeAutopilot(port, channel, int(round(period_s * 1000)), silent_at_ms={1000})
+    out = sitl.NavOutput(f"udpout:127.0.0.1:{port}")
+    truth = sitl.TruthWriter(tmp_path / "truth.csv")
+    start, stop = threading.Event(), threading.Event()
+    start.set()
+    try:
+        st = sitl.run_lockstep_loop(ship, out, truth, bus, 3.0, stop, start, MonotonicClock(),
+                                    period_s, timeout_s=0.3, wait_for_autopilot=False)
+    finally:
+        truth.close()
+        out.close()
+        ap.close()
+        node.close()
+    n = int(round(3.0 / period_s))                           # grid samples, t = 0 included
+    assert st.samples == 30 and st.awaited == n
+    assert st.missed == 1 and st.answered == n - 1           # the silent one timed out, no hang
+    assert st.wall_s >= 0.3 and st.max_wait_s < 0.3           # it waited the timeout for that one only
+    rows = list(csv.DictReader((tmp_path / "truth.csv").open()))
+    cmd_deg = {round(float(r["t_s"]) * 1000): math.degrees(float(r["rudder_cmd_rad"])) for r in rows}
+    offset_ms = int(round(period_s * 1000))                   # stamps: simulated time + one period
+    assert ap.answered[0] == offset_ms
+    for stamp_ms in ap.answered:                              # each sample's row: its own command
+        assert cmd_deg[stamp_ms - offset_ms] == pytest.approx(stamp_ms / 1e5 * 35.0, abs=0.02)  # float16
+    silent = 1000 - offset_ms                                 # missed: stepped on the last rudder
+    assert cmd_deg[silent] == pytest.approx(cmd_deg[silent - offset_ms])
+
+
+def _vcan_available() -> bool:
+    return Path("/sys/class/net/vcan0").exists()
+
+
+@pytest.mark.parametrize("interface, channel", [
+    ("virtual", "sitl-hil-external"),
+    pytest.param("socketcan", "vcan0", marks=pytest.mark.skipif(
+        not _vcan_available(), reason="no vcan0 here (no SocketCAN in this kernel; tools/vcan_setup.sh)")),
+])
+def test_external_servo_status_is_the_ships_rudder(interface, channel):
+    # hardware in the loop (docs/hil.md): no embedded node; a servo on the bus (here the
+    # simulated node class, standing in for the real one) obeys the autopilot's commands,
+    # and the simulator steers the hull with the angle its Status reports
+    from autopilot.types import ServoLimits
+    lim = ServoLimits(35.0, 5.0)
+    real = CanServoNode(wire.open_can_bus(interface, channel), CanServoNodeConfig(), lim)
+    ext = sitl.ExternalServo(wire.open_can_bus(interface, channel), lim)
+    sc = sitl.load_sim_scenario(PAPER, [("environment", {}), ("sensors", {})])
+    ship = sitl.SitlShip(sc, ext)
+    autopilot = wire.open_can_bus(interface, channel)
+    tids = wire.TransferIdCounter()
+    try:
+        for k in range(40):                          # 4 s of 0.1 s steps, wall time passed in
+            now = k * 0.1
+            msg = wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, 10.0 / 35.0)])
+            for f in wire.encode_transfer(msg, 10, tids.next("cmd"), 8):
+                autopilot.send(f)
+            real.service(now, 0.1)                   # the real servo: its own time, its own motion
+            ship.step(now)
+            # the hull follows the Status (at most the float16 step over the rate limit behind)
+            assert ship.sim.rudder_angle_rad == pytest.approx(ext.angle_rad, abs=1e-4)
+        # the servo moved 5 deg/s toward 10 deg and the hull saw its reported angle (float16)
+        assert math.degrees(ext.angle_rad) == pytest.approx(math.degrees(real.angle_rad), abs=0.02)
+        assert 9.0 < math.degrees(ext.angle_rad) <= 10.02
+        assert math.degrees(ext.servo.command_rad) == pytest.approx(10.0, abs=0.02)   # recorded command
+        st = ext.stats
+        assert st.status >= 40 and st.commands == 40 and st.status_rejected == 0
+        assert ship.truth_row()[TRUTH_RUDDER] == pytest.approx(ext.angle_rad)
+    finally:
+        autopilot.close()
+        real.close()
+        ext.close()
+
+
+TRUTH_RUDDER = sitl.TRUTH_COLUMNS.index("rudder_rad")
+
+
+def test_external_servo_refuses_lockstep_and_speed_up(tmp_path, capsys):
+    rc = sitl.main(["--scenario", str(PAPER), "--servo", "external", "--speed", "5",
+                    "--can-interface", "virtual", "--can-channel", "sitl-hil-refuse"])
+    assert rc == 2 and "real time" in capsys.readouterr().err
+
+
+def test_warm_inverse_gives_the_frames_own_answer_on_the_wire():
+    # GLOBAL_POSITION_INT carries 1e-7 deg: the fast inverse must give the same integers
+    from autopilot.geo import LocalFrame
+    frame = LocalFrame(38.60, 121.90)
+    fast = sitl.WarmInverse(frame)
+    rng = np.random.default_rng(3)
+    n, e = 0.0, 100.0
+    for _ in range(300):
+        n, e = n + rng.normal(0.0, 1.0), e + rng.normal(0.0, 1.0)
+        a, b = fast.to_geodetic(n, e), frame.to_geodetic(n, e)
+        assert (round(a[0] * 1e7), round(a[1] * 1e7)) == (round(b[0] * 1e7), round(b[1] * 1e7))
+        assert frame.to_local(*a) == pytest.approx((n, e), abs=1e-5)
+    a = fast.to_geodetic(19000.0, 5000.0)                # a jump of 19 km: still exact
+    assert frame.to_local(*a) == pytest.approx((19000.0, 5000.0), abs=1e-5) and fast.fallbacks == 0
