@@ -11,7 +11,9 @@ stamps nav samples; a wall monotonic clock times the links (heartbeats, retries,
 schedules, CAN), which peers judge in real time.
 
 The loop's parts live in autopilot/tasks.py: a Scheduler runs the rate table below, each
-task on its own clock, and sleeps on the wall clock; ControlTask is the control step with
+task on its own clock, and waits on the wall clock and on the links' descriptors (a nav
+frame, a ground station's message or a CAN frame wakes it at once; docs/architecture.md,
+"The loop"); ControlTask is the control step with
 its fault handling (gap re-seed, fault -> HOLD, non-finite demand -> amidships, counted)
 and its one hook for the failsafes (autopilot/failsafe.py: nav, servo, GCS, overrun).
 
@@ -60,9 +62,18 @@ SHUTDOWN_AMIDSHIPS_S = 0.3   # keep sending amidships this long before closing t
 
 
 def rate_table(cfg: AutopilotConfig) -> tuple[tuple[str, float], ...]:
-    """The task rates [Hz]: architecture and timing in a few lines (STYLE.md §8)."""
+    """The task rates [Hz]: architecture and timing in a few lines (STYLE.md §8).
+
+    The input tasks also run at once when their input arrives (the loop waits on the links'
+    descriptors, tasks.Scheduler): nav on a frame, gcs on a ground station's message (and
+    when telemetry is due), can_servo on a CAN frame; their rates here are the timers of
+    what they do without input (timeouts, retries, the 50 Hz command, an input without a
+    descriptor). A pass runs them in this order: a nav frame that moves the control clock
+    gets its control step in the same pass.
+    """
     return (
-        ("read_links", 200.0),                           # nav input + GCS links + telemetry due
+        ("nav", 10.0),                                   # nav input (on frames; timer: liveness)
+        ("gcs", 10.0),                                   # MAVLink links (on messages, telemetry due)
         ("can_servo", 100.0),                            # drain feedback, send due command
         ("control", 1.0 / cfg.controller.sample_s),      # mode step (control clock)
         ("watch", 10.0),                                 # stopped control clock, alarms (wall clock)
@@ -191,7 +202,8 @@ class Autopilot:
         self.cfg = new
 
     # -- tasks ---------------------------------------------------------------------------
-    def read_links(self) -> None:
+    def read_nav(self) -> None:
+        """Read the nav input; the first fix sets the modes' frame and home."""
         self.nav.service()
         if self.ctx.frame is None and self.nav.frame is not None:
             self.ctx.frame = self.nav.frame
@@ -200,7 +212,6 @@ class Autopilot:
             lat, lon = self.nav.frame.to_geodetic(nav.north_m, nav.east_m)
             self.mission.set_home(lat, lon, 0.0)
             self.ctx.text(SEV_INFO, "Home set from first fix")
-        self.vehicle.service()
 
     def watch(self) -> None:
         """On the wall clock: step control while the control clock stands still without a
@@ -238,18 +249,26 @@ class Autopilot:
         self._stop = True
 
     def scheduler(self) -> Scheduler:
-        """The rate table with each task's work and clock (links on the wall clock)."""
-        work: dict[str, tuple[Callable[[], object], Clock]] = {
-            "read_links": (self.read_links, self.wall),
-            "can_servo": (self.can_servo, self.wall),
-            "control": (self.control_task.step, self.control_clock),
-            "watch": (self.watch, self.wall),
+        """The rate table with each task's work, clock and input (links on the wall clock)."""
+        nav_fds = getattr(self.nav, "filenos", None)
+        work: dict[str, tuple[Callable[[], object], Clock, Any, Any]] = {
+            "nav": (self.read_nav, self.wall, nav_fds, None),
+            "gcs": (self.vehicle.service, self.wall, self.vehicle.filenos, self.vehicle.next_due_s),
+            "can_servo": (self.can_servo, self.wall, self._can_fds, None),
+            "control": (self.control_task.step, self.control_clock, None, None),
+            "watch": (self.watch, self.wall, None, None),
         }
-        return Scheduler([Task(name, hz, work[name][1], work[name][0]) for name, hz in rate_table(self.cfg)],
+        return Scheduler([Task(name, hz, work[name][1], work[name][0], wake_fds=work[name][2],
+                               next_due_s=work[name][3]) for name, hz in rate_table(self.cfg)],
                          idle_clock=self.wall)
 
+    def _can_fds(self) -> list[int] | None:
+        fd = self.bus.fileno()
+        return None if fd is None else [fd]
+
     def loop(self) -> None:
-        """Run the tasks at their rates until stop() (exceptions propagate: autopilot/guard.py)."""
+        """Run the tasks until stop(), waking on input and timers (exceptions propagate:
+        autopilot/guard.py)."""
         sched = self.scheduler()
         self.ctx.text(SEV_INFO, "Autopilot started")
         crashes = previous_crashes(self.cfg.state_dir)
@@ -257,9 +276,13 @@ class Autopilot:
             log.warning("%d crash(es) recorded in %s/crashes.json", crashes, self.cfg.state_dir)
             self.ctx.text(SEV_WARNING, f"Restarted after a crash ({crashes} so far)")
         self.notifier.notify("READY=1")
-        while not self._stop:
-            sched.run_due()
-            sched.idle()
+        try:
+            while not self._stop:
+                sched.run_due()
+                sched.idle()
+        finally:
+            log.info("loop: %s", json.dumps({"runs": sched.runs, **dataclasses.asdict(sched.stats)}))
+            sched.close()
 
     def run(self) -> None:
         """Run the tasks at their rates until stop(); then shut down cleanly."""

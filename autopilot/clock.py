@@ -6,8 +6,11 @@ hold a Clock.
 """
 from __future__ import annotations
 
+import selectors
 import time
 from typing import Protocol
+
+Ready = list[tuple[selectors.SelectorKey, int]]
 
 
 class Clock(Protocol):
@@ -35,6 +38,13 @@ class ManualClock:
         self._t_s += max(dt, 0.0)
         return self._t_s
 
+    def wait_readable(self, selector: selectors.BaseSelector, t_s: float) -> Ready:
+        """Look at the selector without waiting; when nothing is ready, move to t_s."""
+        ready = selector.select(0)
+        if not ready:
+            self.sleep_until(t_s)
+        return ready
+
 
 class MonotonicClock:
     """The boat's clock: time.monotonic()."""
@@ -46,6 +56,10 @@ class MonotonicClock:
         delay = t_s - time.monotonic()
         if delay > 0.0:
             time.sleep(delay)
+
+    def wait_readable(self, selector: selectors.BaseSelector, t_s: float) -> Ready:
+        """Block until a descriptor the selector watches is readable, or until t_s [s]."""
+        return selector.select(max(t_s - time.monotonic(), 0.0))
 
 
 class SimFollowerClock:

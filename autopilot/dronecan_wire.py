@@ -278,6 +278,18 @@ class WireBus:
                 self._writer(msg)
             return msg
 
+    def fileno(self) -> int | None:
+        """The bus's descriptor for a selector (udp_multicast and socketcan have one), None
+        when the interface has none (python-can's `virtual`: poll instead), the bus is closed,
+        or a frame is already waiting in `wait()`'s buffer (then there is nothing to wait for)."""
+        if self._closed or self._pending:
+            return None
+        try:
+            fd = self.bus.fileno()
+        except (NotImplementedError, can.CanError, OSError, ValueError):
+            return None
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
     def wait(self, timeout_s: float) -> bool:
         """Block up to timeout_s [s] until a frame is available (kept for `recv`).
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+import selectors
 from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
@@ -36,66 +37,190 @@ from autopilot.units import clamp
 log = logging.getLogger(__name__)
 
 MAX_CONTROL_GAP_S = 2.0      # a longer gap re-seeds the active mode (observers, filters)
-MAX_IDLE_S = 0.005           # the loop sleeps at most this long between two looks at the tasks
+MAX_IDLE_S = 1.0             # longest wait with nothing due and nothing arriving
+POLL_S = 0.005               # an input without a descriptor (virtual CAN bus) is looked at this often
+DUE_EPS_S = 1e-6             # a deadline this close counts as reached (SITL stamps are whole ms)
 
 
 # -- the schedule of the rate table -----------------------------------------------------------
 
+FdSource = Callable[[], "Sequence[int] | None"]
+
+
 @dataclass(frozen=True)
 class Task:
-    """One entry of the rate table, with the clock that times it and the work it does."""
+    """One entry of the rate table, with the clock that times it and the work it does.
+
+    A task runs when its period has come on its clock, and also at once when one of the
+    descriptors `wake_fds()` returns becomes readable (input arrived), or when its own
+    deadline `next_due_s()` (on its clock: telemetry streams) has come. Runs for input or
+    for the own deadline do not move the rate schedule.
+    """
 
     name: str
     rate_hz: float           # > 0
     clock: Clock
     run: Callable[[], object]   # its result, if any, is not used
+    # the descriptors of its input, looked up before each wait (sockets may be re-opened);
+    # None from the call: some input has none now (virtual bus, a port being opened), so the
+    # loop looks again after at most POLL_S
+    wake_fds: FdSource | None = None
+    next_due_s: Callable[[], float] | None = None   # own deadline beside the rate [s, its clock]
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0.0):
             raise ValueError(f"task {self.name}: rate_hz={self.rate_hz}: expected > 0")
 
 
+@dataclass
+class SchedulerStats:
+    """Why the loop woke (logged at shutdown): input, a deadline, or the poll of an input
+    without a descriptor."""
+
+    waits: int = 0
+    woke_on_input: int = 0       # a descriptor became readable before the deadline
+    polled: int = 0              # waits cut to POLL_S because an input had no descriptor
+    input_runs: int = 0          # task runs for input (beside the rate schedule)
+
+
 class Scheduler:
-    """Runs each task at its rate on its own clock; missed periods are skipped, not burst.
+    """Runs each task at its rate on its own clock, and at once when its input arrives.
+
+    Missed periods are skipped, not burst. Between passes the loop waits on the idle clock
+    (the wall clock) until the earliest deadline of the tasks on that clock, or until one
+    of the tasks' descriptors becomes readable (`selectors`; the idle clock's
+    `wait_readable` does the waiting, so a ManualClock in a test only polls them and then
+    moves to the deadline). Tasks on another clock (SITL's control clock, which follows
+    the simulator's frames) have no deadline the wall clock can wait for: they are looked
+    at on every pass, and the frame that moves their clock is input that wakes the loop.
 
     Args:
-        tasks: the rate table (app.py's `rate_table` with the work of each entry).
-        idle_clock: the clock the loop sleeps on between looks (the wall clock): tasks on
-            another clock (SITL's control clock follows the simulator's frames) are looked
-            at whenever the loop wakes.
-        max_idle_s: longest sleep [s].
+        tasks: the rate table (app.py's `rate_table` with the work of each entry), in the
+            order a pass runs them (input readers before the control step).
+        idle_clock: the clock the loop waits on between passes.
+        max_idle_s: longest wait [s]. poll_s: longest wait while an input has no descriptor [s].
     """
 
-    def __init__(self, tasks: Sequence[Task], idle_clock: Clock, max_idle_s: float = MAX_IDLE_S) -> None:
+    def __init__(self, tasks: Sequence[Task], idle_clock: Clock, max_idle_s: float = MAX_IDLE_S,
+                 poll_s: float = POLL_S) -> None:
         self.tasks = tuple(tasks)
         self.idle_clock = idle_clock
         self.max_idle_s = max_idle_s
+        self.poll_s = poll_s
         self.next_due_s = {t.name: t.clock.now() for t in self.tasks}
         self.runs = {t.name: 0 for t in self.tasks}
+        self.stats = SchedulerStats()
+        self._selector = _poll_selector()
+        self._watched: dict[int, tuple[str, ...]] = {}    # fd -> names of the tasks it wakes
+        self._ready: set[str] = set()                     # tasks whose input arrived
 
     def run_due(self) -> int:
-        """Run, in table order, every task whose time has come; returns how many ran."""
+        """Run, in table order, every task whose time has come or whose input arrived;
+        returns how many ran."""
         ran = 0
+        ready, self._ready = self._ready, set()
         for task in self.tasks:
             now = task.clock.now()
             due = self.next_due_s[task.name]
-            if now >= due:
+            on_rate = now + DUE_EPS_S >= due
+            on_own = task.next_due_s is not None and now + DUE_EPS_S >= task.next_due_s()
+            if not (on_rate or on_own or task.name in ready):
+                continue
+            if on_rate:
                 # keep the phase; after a stall run once (it shows as late), skip what was missed
                 period = 1.0 / task.rate_hz
                 nxt = due + (math.floor((now - due) / period) + 1) * period
-                self.next_due_s[task.name] = nxt if nxt > now else nxt + period
-                task.run()
-                self.runs[task.name] += 1
-                ran += 1
+                self.next_due_s[task.name] = nxt if nxt > now + DUE_EPS_S else nxt + period
+            elif not on_own:
+                self.stats.input_runs += 1
+            task.run()
+            self.runs[task.name] += 1
+            ran += 1
         return ran
 
     def idle(self) -> None:
-        """Sleep on the idle clock until the next task on it is due, at most max_idle_s."""
+        """Wait on the idle clock until the next deadline of a task on it (at most max_idle_s,
+        poll_s while an input has no descriptor) or until input arrives for a task."""
         now = self.idle_clock.now()
-        due = [self.next_due_s[t.name] for t in self.tasks if t.clock is self.idle_clock]
-        wake = min([now + self.max_idle_s] + due)
-        if wake > now:
+        wake = now + self.max_idle_s
+        fds: dict[int, list[str]] = {}
+        poll = False
+        for t in self.tasks:
+            if t.clock is self.idle_clock:
+                wake = min(wake, self.next_due_s[t.name])
+                if t.next_due_s is not None:
+                    wake = min(wake, t.next_due_s())
+            if t.wake_fds is not None:
+                got = t.wake_fds()
+                if got is None:
+                    poll = True
+                    continue
+                for fd in got:
+                    if fd >= 0:
+                        fds.setdefault(fd, []).append(t.name)
+        if poll and now + self.poll_s < wake:
+            wake = now + self.poll_s
+            self.stats.polled += 1
+        self._watch({fd: tuple(names) for fd, names in fds.items()})
+        self.stats.waits += 1
+        events = wait_readable(self.idle_clock, self._selector, wake) if self._watched else []
+        if not self._watched and wake > now:
             self.idle_clock.sleep_until(wake)
+        if events:
+            self.stats.woke_on_input += 1
+            for key, _mask in events:
+                self._ready.update(key.data)
+
+    def close(self) -> None:
+        """Release the selector (idempotent)."""
+        self._selector.close()
+        self._watched = {}
+
+    def _watch(self, fds: dict[int, tuple[str, ...]]) -> None:
+        """Make the selector watch exactly these descriptors (for these tasks)."""
+        if fds == self._watched:
+            return
+        sel = self._selector
+        for fd in self._watched.keys() - fds.keys():
+            try:
+                sel.unregister(fd)
+            except (KeyError, ValueError, OSError):
+                pass
+        for fd, names in fds.items():
+            if fd in self._watched:
+                if self._watched[fd] != names:
+                    sel.modify(fd, selectors.EVENT_READ, names)
+            else:
+                sel.register(fd, selectors.EVENT_READ, names)
+        self._watched = fds
+
+
+def _poll_selector() -> selectors.BaseSelector:
+    """A selector that asks the kernel about each descriptor at each wait (poll(2)), so a
+    socket closed and re-opened under the same number (a TCP reconnect) is still watched;
+    epoll would have dropped it silently. A handful of descriptors: poll costs as much."""
+    factory = getattr(selectors, "PollSelector", selectors.SelectSelector)
+    return factory()
+
+
+def wait_readable(clock: Clock, selector: selectors.BaseSelector,
+                  t_s: float) -> list[tuple[selectors.SelectorKey, int]]:
+    """Wait until t_s [s, clock] or until a watched descriptor is readable.
+
+    The clock says how (its `wait_readable`: MonotonicClock blocks in the selector,
+    ManualClock polls it and moves to t_s when nothing is ready); a clock without one
+    polls the selector and then sleeps until t_s (no earlier wake-up on input).
+
+    Returns:
+        The selector's ready (key, events) pairs; empty at the deadline.
+    """
+    method = getattr(clock, "wait_readable", None)
+    if method is not None:
+        return method(selector, t_s)
+    ready = selector.select(0)
+    if not ready:
+        clock.sleep_until(t_s)
+    return ready
 
 
 # -- the control step ----------------------------------------------------------------------------

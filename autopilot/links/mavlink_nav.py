@@ -37,7 +37,7 @@ from autopilot.mavlink_wire import mavutil
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
 from autopilot.geo import LocalFrame, valid_lat_lon
-from autopilot.links.mavlink.datagram import bind_exclusively, per_datagram
+from autopilot.links.mavlink.datagram import bind_exclusively, connection_fd, per_datagram
 from autopilot.links.nav import (Implausible, NavConfig, NavGate, NavStats, ValidityEdge, count_rejected,
                                  is_fresh)
 from autopilot.types import NavState
@@ -259,6 +259,11 @@ class MavlinkNavSource:
         self.last_fix = (pos.lat_deg, pos.lon_deg)
         self.stats.accepted += 1
 
+    def filenos(self) -> list[int] | None:
+        """The connection's descriptor (NavSource.filenos)."""
+        fd = connection_fd(self._conn)
+        return None if fd is None else [fd]
+
     def latest(self, now_s: float) -> NavState | None:
         """The newest NavState, or None when there is none or it is older than stale_after_s
         on the control clock (now_s) or on the wall clock (module doc)."""
@@ -301,6 +306,11 @@ class AttitudeHeading:
         self._conn = conn
         self._own = own_sysid
         self.received = self.rejected = self.bad_data = 0
+
+    def filenos(self) -> list[int] | None:
+        """The connection's descriptor, None without one (datagram.connection_fd)."""
+        fd = connection_fd(self._conn)
+        return None if fd is None else [fd]
 
     def read(self, max_messages: int = 200) -> list[float]:
         """The headings [rad, 0..2 pi) of the valid ATTITUDEs that arrived since the last call."""

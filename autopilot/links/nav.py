@@ -113,6 +113,12 @@ class NavSource(Protocol):
         """The NavState valid at now_s [s, control clock], or None (missing, stale, invalid)."""
         ...
 
+    def filenos(self) -> list[int] | None:
+        """The descriptors input arrives on, for the loop's selector (app.py: a frame wakes the
+        loop and runs service() at once); None when some input has none now (a serial port
+        being opened, pyserial's loop://): the loop then polls every few ms."""
+        ...
+
     def close(self) -> None:
         """Release the input (idempotent)."""
         ...

@@ -72,7 +72,7 @@ class Rig:
         while self.nav.stats.accepted == accepted:
             assert select.select([self.rx.port], [], [], 2.0)[0], "nav datagram lost on loopback"
             self.nav.service()
-        self.part.ctx.frame = self.nav.frame              # as the app's read_links does
+        self.part.ctx.frame = self.nav.frame              # as the app's read_nav does
 
     def tick(self, dt: float = 0.1) -> float:
         """Advance the clock, then one pass of the app's tasks; returns the demand sent [rad]."""
@@ -143,9 +143,9 @@ def test_a_stalled_loop_runs_each_task_once_then_keeps_its_phase():
     sched = Scheduler(tasks, idle_clock=clock)
     sched.run_due()
     clock.advance(3.05)                   # the process was paused for 3.05 s
-    assert sched.run_due() == 4           # once each: no burst of the 610 missed read_links
+    assert sched.run_due() == 5           # once each: no burst of the 305 missed can_servo periods
     assert sched.run_due() == 0           # and not again at the same instant
-    assert counts == {"read_links": 2, "can_servo": 2, "control": 2, "watch": 2}
+    assert counts == {"nav": 2, "gcs": 2, "can_servo": 2, "control": 2, "watch": 2}
     assert sched.next_due_s["control"] == pytest.approx(3.1)      # on the old 10 Hz grid
 
 
@@ -153,7 +153,7 @@ def test_the_control_task_follows_its_own_clock():
     """SITL: control runs on simulator time, which moves only when frames arrive."""
     cfg = AutopilotConfig()
     wall, sim = ManualClock(), SimFollowerClock()
-    tasks, counts = _counting_tasks(cfg, {"read_links": wall, "can_servo": wall, "control": sim,
+    tasks, counts = _counting_tasks(cfg, {"nav": wall, "gcs": wall, "can_servo": wall, "control": sim,
                                           "watch": wall})
     sched = Scheduler(tasks, idle_clock=wall)
     for frame in range(100):              # 1 s of wall time at 4x: a 40 ms frame per 10 ms
@@ -161,7 +161,7 @@ def test_the_control_task_follows_its_own_clock():
         while wall.now() < 0.01 * (frame + 1):
             sched.run_due()
             sched.idle()
-    assert counts["read_links"] == pytest.approx(200, abs=1)
+    assert counts["can_servo"] == pytest.approx(100, abs=1)
     assert counts["control"] == pytest.approx(sim.now() / cfg.controller.sample_s, abs=1)
 
 

@@ -98,6 +98,27 @@ def per_datagram(conn: Any) -> Any:
     return conn
 
 
+def connection_fd(conn: Any) -> int | None:
+    """The descriptor a pymavlink connection reads from, for the loop's selector; None when
+    it has none to wait on (a test's in-memory pipe, a serial port without one, a TCP link
+    being reconnected).
+
+    udpin/udpout/udpbcast and tcp read their socket `port` (re-created by a TCP reconnect,
+    so it is looked up here each time, not kept); tcpin its listening socket until a peer
+    connects, then that connection (pymavlink keeps `fd` current); serial the port's
+    descriptor (`fd`, None where pyserial has no fileno).
+    """
+    if isinstance(conn, (mavutil.mavudp, mavutil.mavtcp)):
+        port = getattr(conn, "port", None)
+        try:
+            fd = port.fileno() if port is not None else -1
+        except (OSError, ValueError):
+            return None
+        return fd if fd >= 0 else None
+    fd = getattr(conn, "fd", None)
+    return fd if isinstance(fd, int) and fd >= 0 else None
+
+
 def bind_exclusively(conn: Any, url: str) -> Any:
     """Give a pymavlink udpin connection a socket of its own on the same address (module doc).
 

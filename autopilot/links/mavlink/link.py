@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterator, Mapping
 
 from autopilot.clock import Clock
 from autopilot.configio import ConfigError
-from autopilot.links.mavlink.datagram import bind_exclusively, per_datagram
+from autopilot.links.mavlink.datagram import bind_exclusively, connection_fd, per_datagram
 from autopilot.links.mavlink.signing import Signing, SigningConfig
 from autopilot.links.mavlink.tlog import TlogWriter
 from autopilot.mavlink_wire import DIALECT_NAME, mavutil
@@ -226,6 +226,17 @@ class LinkSet:
         """Newest GCS heartbeat over all links [s, link clock] (for the GCS-loss failsafe)."""
         seen = [link.last_gcs_heartbeat_s for link in self._links if link.last_gcs_heartbeat_s is not None]
         return max(seen) if seen else None
+
+    def filenos(self) -> list[int] | None:
+        """The links' descriptors for the loop's selector; None when a link has none now
+        (the loop then polls, datagram.connection_fd)."""
+        fds = []
+        for link in self._links:
+            fd = connection_fd(link.conn)
+            if fd is None:
+                return None
+            fds.append(fd)
+        return fds
 
     # -- counters for SYS_STATUS ---------------------------------------------------------------
     def total_bad_data(self) -> int:

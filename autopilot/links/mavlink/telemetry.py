@@ -371,6 +371,17 @@ class Telemetry:
                 for msg in self._run(PRODUCERS[msg_id], view):
                     self._links.send(link, msg)
 
+    def next_due_s(self) -> float:
+        """The earliest time [s, link clock] send_due() has something to send (the heartbeat
+        or a stream); a stream never sent yet is due now."""
+        due = self._next_heartbeat_s
+        for link in self._links:
+            next_due = self._next_due_s[link.index]
+            for msg_id, rate in self._rates_hz[link.index].items():
+                if rate > 0.0:
+                    due = min(due, next_due.get(msg_id, 0.0))
+        return due
+
     # -- rates -----------------------------------------------------------------------------
     def set_interval(self, link: Link, msg_id: int, interval_us: float) -> bool:
         """SET_MESSAGE_INTERVAL on one link: >0 us, 0 = default, <0 = off; False if not streamed."""

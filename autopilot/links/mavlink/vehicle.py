@@ -158,6 +158,14 @@ class MavlinkVehicle:
         self.signing.poll()
         self.links.flush()
 
+    def filenos(self) -> list[int] | None:
+        """The links' descriptors: input on one of them is served at once (app.py's loop)."""
+        return self.links.filenos()
+
+    def next_due_s(self) -> float:
+        """When telemetry is next due [s, link clock]: the loop's timer for service()."""
+        return self.telemetry.next_due_s()
+
     def close(self) -> None:
         """Close all links and the .tlog (idempotent)."""
         self.links.close()

@@ -186,6 +186,22 @@ class NmeaNavSource:
         self.stats.bad_data = self._read_errors + self.transport.failures + sum(
             t.failures for t, _l in self._extra) + (self.attitude.bad_data if self.attitude else 0)
 
+    def filenos(self) -> list[int] | None:
+        """The descriptors of every input (NavSource.filenos); None when one has none now."""
+        fds = []
+        for transport in [self.transport] + [t for t, _l in self._extra]:
+            fileno = getattr(transport, "fileno", None)      # (a test's transport may have none)
+            fd = fileno() if fileno is not None else None
+            if fd is None:
+                return None
+            fds.append(fd)
+        if self.attitude is not None:
+            att = self.attitude.filenos()
+            if att is None:
+                return None
+            fds += att
+        return fds
+
     def _read_attitude(self, attitude: AttitudeHeading) -> None:
         """ATTITUDEs as true headings (rank 0), counted like sentences ("ATTITUDE")."""
         rejected = attitude.rejected

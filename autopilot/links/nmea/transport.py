@@ -42,6 +42,10 @@ class Transport(Protocol):
         """What has arrived since the last call (one item per datagram or read); never blocks."""
         ...
 
+    def fileno(self) -> int | None:
+        """The descriptor the bytes arrive on (the loop waits on it), None when there is none now."""
+        ...
+
     def close(self) -> None:
         """Release the input (idempotent)."""
         ...
@@ -85,6 +89,10 @@ class UdpTransport:
     @property
     def address(self) -> tuple[str, int]:
         return self._sock.getsockname()
+
+    def fileno(self) -> int | None:
+        fd = self._sock.fileno()
+        return fd if fd >= 0 else None
 
     def read(self) -> list[bytes]:
         out = []
@@ -187,6 +195,18 @@ class SerialTransport:
         if self.failures <= 3 or self.failures % 100 == 0:
             log.warning("nmea %s: %s (failure %d, retry in %.1f s)", self._url, why,
                         self.failures, self._reconnect_s)
+
+    def fileno(self) -> int | None:
+        """The open port's descriptor; None while closed or opening (the loop polls then, and
+        read() takes the open over), or for a pyserial URL without one (loop://)."""
+        port = self.port
+        if port is None or self._closed:
+            return None
+        try:
+            fd = port.fileno()
+        except (AttributeError, OSError, ValueError, NotImplementedError, serial.SerialException):
+            return None
+        return fd if isinstance(fd, int) and fd >= 0 else None
 
     def read(self) -> list[bytes]:
         if self._closed:
