@@ -76,3 +76,92 @@ def test_an_exception_while_handling_a_frame_is_counted_not_raised():
     assert rx.feed(msg, 0.0) is None
     assert rx.feed(msg, 0.1) is None
     assert c.library_errors == 2 and c.frames == 2
+
+
+# -- the control path's codec without pydronecan (Status, one-entry ArrayCommand) ------------------
+
+import math as _math
+import random as _random
+
+from dronecan.transport import Transfer as _Transfer
+from dronecan.transport import f16_from_f32 as _lib_f16
+
+from autopilot.links.can_bus import CanBusConfig, open_bus
+
+
+def _library_frames(payload, source: int, tid: int, priority: int) -> list[tuple[int, bytes]]:
+    t = _Transfer(payload=payload, source_node_id=source, transfer_id=tid, transfer_priority=priority,
+                  service_not_message=False)
+    return [(f.message_id, bytes(f.bytes)) for f in t.to_frames()]
+
+
+def _frames(msgs) -> list[tuple[int, bytes]]:
+    return [(m.arbitration_id, bytes(m.data)) for m in msgs]
+
+
+@pytest.mark.parametrize("x", [0.0, -0.0, 1.0, -1.0, 0.1234, 65504.0, 65519.99, 65520.0, 1e6, -1e6,
+                               _math.inf, -_math.inf, _math.nan, 6e-5, 5.96e-8, 2.9e-8, 1e-8, 3.4e38])
+def test_float16_bits_as_libuavcan_rounds_them(x):
+    assert wire.f16_bits(x) == _lib_f16(x)
+
+
+def test_float16_bits_on_many_values():
+    rng = _random.Random(7)
+    xs = [rng.uniform(-2.0, 2.0) for _ in range(5000)] + [10 ** rng.uniform(-9, 4.8) for _ in range(2000)]
+    assert [wire.f16_bits(x) for x in xs] == [_lib_f16(x) for x in xs]
+
+
+def test_beyond_float32_saturates_instead_of_raising():
+    assert wire.f16_bits(1e39) == 0x7C00 and wire.f16_bits(-1e39) == 0xFC00
+
+
+def test_status_and_command_frames_equal_pydronecans():
+    rng = _random.Random(3)
+    for i in range(500):
+        st = wire.make_status(rng.randrange(256), rng.uniform(-1.0, 1.0),
+                              rng.choice([_math.nan, rng.uniform(-0.2, 0.2)]))
+        assert _frames(wire.encode_transfer(st, 20, i % 32, 24)) == _library_frames(st, 20, i % 32, 24)
+        assert _frames(wire.encode_status(20, i % 32, 24, int(st.actuator_id), float(st.position),
+                                          float(st.speed))) == _library_frames(st, 20, i % 32, 24)
+        cmd = wire.make_array_command([(rng.randrange(256), rng.choice([0, 1]), rng.uniform(-1.0, 1.0))])
+        assert _frames(wire.encode_transfer(cmd, 10, i % 32, 8)) == _library_frames(cmd, 10, i % 32, 8)
+    two = wire.make_array_command([(0, 0, 0.5), (1, 0, -0.5)])       # two frames: the library's path
+    assert _frames(wire.encode_transfer(two, 10, 1, 8)) == _library_frames(two, 10, 1, 8)
+
+
+def test_the_fast_decoder_reads_what_the_library_reads():
+    counters = wire.RxCounters()
+    rx = wire.Receiver(0, lambda cid: True, counters)
+    st = wire.make_status(2, 0.4321, -0.05)
+    got = [rx.feed(f, 0.0) for f in wire.encode_transfer(st, 20, 9, 24)][-1]
+    assert got.transfer_id == 9 and got.payload.actuator_id == 2 and got.payload.power_rating_pct == 127
+    assert got.payload.position == pytest.approx(0.4321, abs=2e-4) and _math.isnan(got.payload.force)
+    assert got.payload.speed == pytest.approx(-0.05, abs=1e-4)
+    cmd = wire.make_array_command([(0, wire.COMMAND_TYPE_POSITION, 0.3)])
+    got = rx.feed(wire.encode_transfer(cmd, 10, 4, 8)[0], 0.0)
+    assert wire.array_command_entries(got.payload) == [(0, 1, pytest.approx(0.3, abs=2e-4))]
+    assert counters.accepted == 2 and counters.malformed == 0
+
+
+def test_a_status_with_a_bad_crc_is_malformed():
+    counters = wire.RxCounters()
+    rx = wire.Receiver(0, lambda cid: True, counters)
+    first, second = wire.encode_status(20, 3, 24, 0, 0.2)
+    bad = can.Message(arbitration_id=first.arbitration_id, is_extended_id=True,
+                      data=bytes([first.data[0] ^ 0x01]) + bytes(first.data[1:]))
+    assert rx.feed(bad, 0.0) is None and rx.feed(second, 0.0) is None
+    assert counters.malformed == 1 and counters.accepted == 0
+
+
+def test_which_buses_have_a_descriptor():
+    """udp_multicast (and socketcan) can be waited on; python-can's virtual bus cannot."""
+    udp = open_bus(CanBusConfig(interface="udp_multicast", channel="ff01::6472:6f6e:7465:7374",
+                                port=None, hop_limit=0))
+    virtual = open_bus(CanBusConfig(interface="virtual", channel="test-fileno"))
+    try:
+        assert isinstance(udp.fileno(), int) and udp.fileno() >= 0
+        assert virtual.fileno() is None
+    finally:
+        udp.close()
+        virtual.close()
+    assert udp.fileno() is None                        # closed

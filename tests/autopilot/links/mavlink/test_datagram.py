@@ -101,3 +101,41 @@ def test_a_listening_port_is_bound_exclusively():
         assert read_commands(conn, 1) == [7]                 # still ours, and still read
     finally:
         conn.close()
+
+
+# -- the descriptors the loop waits on (connection_fd) ---------------------------------------------
+
+import os as _os
+import socket as _socket
+
+from autopilot.links.mavlink.datagram import connection_fd
+
+
+def test_udp_tcp_and_serial_connections_have_descriptors():
+    udpin = mavutil.mavlink_connection("udpin:127.0.0.1:0")
+    udpout = mavutil.mavlink_connection("udpout:127.0.0.1:9")
+    server = _socket.socket(_socket.AF_INET, _socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    tcp = mavutil.mavlink_connection(f"tcp:127.0.0.1:{server.getsockname()[1]}")
+    master, slave = _os.openpty()
+    serial_conn = mavutil.mavlink_connection(_os.ttyname(slave), baud=57600)
+    try:
+        assert connection_fd(udpin) == udpin.port.fileno()
+        assert connection_fd(udpout) == udpout.port.fileno()
+        assert connection_fd(tcp) == tcp.port.fileno()
+        assert connection_fd(serial_conn) == serial_conn.port.fileno()
+        assert all(fd >= 0 for fd in (connection_fd(udpin), connection_fd(tcp), connection_fd(serial_conn)))
+    finally:
+        for c in (udpin, udpout, tcp, serial_conn):
+            c.close()
+        server.close()
+        _os.close(master)
+        _os.close(slave)
+    assert connection_fd(udpin) is None                # closed: nothing to wait on
+
+
+def test_a_connection_without_a_descriptor_is_none():
+    class Pipe:                                        # a test's in-memory connection
+        pass
+    assert connection_fd(Pipe()) is None
