@@ -4,6 +4,9 @@
 Registry: BENCHMARKS is a list of (key, fn); each fn returns a dict of JSON-able values
 (its main number under `key`, plus any context such as the step it used). To add a
 benchmark (`controller_step_us`, `can_latency_p50_ms`, ...) write a function and append it.
+Keys in OPT_IN run only when named with --only: `hil_max_speedup` runs the paper's
+mission once in lockstep and then free-running SITL at 25, 50, 75, 100x ... until one
+disagrees with lockstep (tools/bench_speedup.py; about 4-6 minutes of wall time).
 Wall-clock timing is fine here: tools/ is outside the simulated-time core.
 """
 from __future__ import annotations
@@ -61,6 +64,19 @@ def bench_can() -> dict[str, object]:
     return bench_can_latency()
 
 
+def bench_e2e() -> dict[str, object]:
+    """Nav sample over MAVLink -> rudder command on CAN, through the real autopilot process."""
+    from tools.bench_e2e import bench_e2e_latency
+
+    return bench_e2e_latency()
+
+
+def bench_speedup() -> dict[str, object]:
+    from tools.bench_speedup import max_speedup
+
+    return max_speedup()
+
+
 def bench_campaign() -> dict[str, object]:
     """Campaign throughput on the paper's mission, 1 and 2 workers (hil/bench.py)."""
     from hil.bench import campaign_throughput
@@ -72,8 +88,11 @@ BENCHMARKS: list[tuple[str, Callable[[], dict[str, object]]]] = [
     ("sim_real_time_factor", bench_sim_real_time_factor),
     ("controller_step_us", bench_controller_step),
     ("can_latency_p50_ms", bench_can),
+    ("e2e_latency_p50_ms", bench_e2e),
     ("campaign_sim_hours_per_wall_minute", bench_campaign),
+    ("hil_max_speedup", bench_speedup),
 ]
+OPT_IN = {"hil_max_speedup"}          # expensive: only with --only (module doc)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     out: dict[str, object] = {}
     for key, fn in BENCHMARKS:
-        if args.only and key not in args.only:
+        if (args.only and key not in args.only) or (not args.only and key in OPT_IN):
             continue
         out.update(fn())
     if args.json:
