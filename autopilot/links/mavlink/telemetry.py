@@ -324,6 +324,7 @@ class Telemetry:
         self._rates_hz = [dict(DEFAULT_RATE_HZ) for _ in links]
         self._next_due_s: list[dict[int, float]] = [{} for _ in links]
         self._next_heartbeat_s = 0.0
+        self._next_any_s = 0.0              # min of the above and every stream's (next_due_s)
         self.producer_errors = 0            # producers that raised (their message skipped)
 
     def handlers(self) -> dict[int, Callable[[Link, Any], None]]:
@@ -357,6 +358,7 @@ class Telemetry:
             view = self._view()
             for msg in self._run(heartbeat, view):
                 self._links.broadcast(msg)
+        soonest = self._next_heartbeat_s
         for link in self._links:
             next_due = self._next_due_s[link.index]
             for msg_id, rate in self._rates_hz[link.index].items():
@@ -364,23 +366,21 @@ class Telemetry:
                     continue
                 due = next_due.get(msg_id, 0.0)
                 if now_s < due:
+                    soonest = min(soonest, due)
                     continue
                 # keep the phase; after a stall, restart from now rather than bursting
                 next_due[msg_id] = max(due + 1.0 / rate, now_s) if due else now_s + 1.0 / rate
+                soonest = min(soonest, next_due[msg_id])
                 view = view or self._view()
                 for msg in self._run(PRODUCERS[msg_id], view):
                     self._links.send(link, msg)
+        self._next_any_s = soonest
 
     def next_due_s(self) -> float:
         """The earliest time [s, link clock] send_due() has something to send (the heartbeat
-        or a stream); a stream never sent yet is due now."""
-        due = self._next_heartbeat_s
-        for link in self._links:
-            next_due = self._next_due_s[link.index]
-            for msg_id, rate in self._rates_hz[link.index].items():
-                if rate > 0.0:
-                    due = min(due, next_due.get(msg_id, 0.0))
-        return due
+        or a stream), as of its last call; a rate change makes it due now. Kept, not searched:
+        the loop asks for it twice per pass."""
+        return self._next_any_s
 
     # -- rates -----------------------------------------------------------------------------
     def set_interval(self, link: Link, msg_id: int, interval_us: float) -> bool:
@@ -416,3 +416,4 @@ class Telemetry:
     def _set_rate(self, link: Link, msg_id: int, rate_hz: float) -> None:
         self._rates_hz[link.index][msg_id] = rate_hz
         self._next_due_s[link.index].pop(msg_id, None)
+        self._next_any_s = 0.0              # send_due() now, which finds the new schedule

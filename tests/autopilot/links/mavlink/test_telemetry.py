@@ -286,3 +286,34 @@ def test_saturated_fields_take_the_nearest_value_of_their_range():
     (nco,) = PRODUCERS[M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT](dataclasses.replace(FULL, control=out))
     back = packed_and_parsed(nco)[1]
     assert (back.wp_dist, back.nav_bearing) == (65535, 0)
+
+
+def test_next_due_is_the_soonest_stream_or_heartbeat():
+    """The loop's timer for telemetry (autopilot/tasks.py waits until then)."""
+    from autopilot.links.mavlink.telemetry import DEFAULT_RATE_HZ, Telemetry
+
+    class Links:
+        def __init__(self):
+            self.sent = []
+        def __iter__(self):
+            return iter([self.link])
+        def broadcast(self, msg):
+            self.sent.append(msg)
+        def send(self, link, msg):
+            self.sent.append(msg)
+
+    class L:
+        index = 0
+
+    links = Links()
+    links.link = L()
+    tel = Telemetry(links, lambda: None)
+    tel._run = lambda producer, view: []           # no view needed: only the schedule is under test
+    assert tel.next_due_s() == 0.0                 # nothing sent yet: due now
+    tel.send_due(10.0)
+    fastest = max(r for r in DEFAULT_RATE_HZ.values() if r > 0)
+    assert tel.next_due_s() == pytest.approx(10.0 + 1.0 / fastest)
+    tel._set_rate(links.link, next(iter(DEFAULT_RATE_HZ)), 50.0)
+    assert tel.next_due_s() == 0.0                 # a rate change: due now, then the new schedule
+    tel.send_due(10.01)
+    assert tel.next_due_s() == pytest.approx(10.03)
