@@ -7,6 +7,14 @@ Definitions (docs/results.md):
 - straights: on each leg, from the first time |y_e| < acquire_m after the switch to it,
   until the ship is within (that waypoint's circle of acceptance + prediction horizon
   distance) of the leg's end waypoint, where the controller deliberately starts turning.
+- on the planned track (`guidance.track: planned`) the overshoot, the straights and the
+  saturation on straights are hil.track_metrics's: the same excursion beyond the new leg
+  on the outside of the turn, but the leg's window ends where the next planned turn begins
+  (its wheel-over), and the straights are those of the planned track. A planned track cuts
+  the next corner on purpose; with turns to alternating sides that cut lies beyond the leg
+  on the outside of the previous turn, which the active-leg window counted as that turn's
+  overshoot (167.6 m on the paper's Table 2 mission, where the planned track's own
+  excursion beyond the legs is 3-5 m at turns 2-4).
 - TEEF = mean |f_hat - f| [rad/s^2], TEER = mean |r_hat - r| [deg/s] over the whole run
   (paper Eq. 27), with the true f = r_dot + r/T - (K/T) delta_actual (design K, T).
 """
@@ -21,7 +29,7 @@ from autopilot.control.path_controller import acceptance_radii_m
 from autopilot.types import Waypoint
 from autopilot.units import wrap_pi
 from hil.track import RunResult
-from hil.track_metrics import track_score
+from hil.track_metrics import track_scoring
 
 
 def _turn_signs(waypoints: tuple[tuple[float, float], ...]) -> dict[int, float]:
@@ -80,6 +88,13 @@ def score(result: RunResult) -> dict[str, Any]:
         straight[sel[keep]] = True
         legs_scored += 1
 
+    track_m, track_straight, track_d = track_scoring(result)  # the planned-track view (hil/track_metrics.py)
+    if g.track == "planned":
+        turns = [{"waypoint": i + 1, "overshoot_m": v}
+                 for i, v in enumerate(track_m["polyline_overshoot_per_turn"])]
+        straight = track_straight
+        y_e = track_d
+        legs_scored = len(set(idx[straight].tolist()))
     rudder = tr["rudder_deg"]
     limit = cfg.rudder.angle_max_deg
     on_straight = y_e[straight]
@@ -116,5 +131,7 @@ def score(result: RunResult) -> dict[str, Any]:
         "wall_time_s": result.wall_time_s,
         "real_time_factor": duration / result.wall_time_s if result.wall_time_s > 0 else None,
     }
-    out["track"] = track_score(result)      # the planned-track view (hil/track_metrics.py)
+    out["track"] = track_m
+    out["overshoot_metric"] = "planned track" if g.track == "planned" else "active leg"
     return out
+

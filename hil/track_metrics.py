@@ -103,6 +103,12 @@ def _leg_cross(a: tuple[float, float], b: tuple[float, float], n: np.ndarray,
 
 def track_score(result: RunResult, acquire_m: float | None = None) -> dict[str, Any]:
     """Track metrics of one run (module doc); keys are flat, units in the names."""
+    return track_scoring(result, acquire_m)[0]
+
+
+def track_scoring(result: RunResult, acquire_m: float | None = None
+                  ) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """(track metrics, mask of the samples scored as straights, deviation d of every sample)."""
     tr = result.track
     sc = result.scenario
     acquire = sc.scoring.acquire_m if acquire_m is None else acquire_m
@@ -165,7 +171,7 @@ def track_score(result: RunResult, acquire_m: float | None = None) -> dict[str, 
     in_order = (passed == len(wps) - 1 and result.waypoints_reached == len(wps) - 1
                 and bool(np.all((steps == 0) | (steps == 1))))
     on_straight = d[straight]
-    return {
+    return ({
         "turn_dev_max_m": max((x["dev_max_m"] for x in turn_devs), default=0.0),
         "turn_dev_per_turn": turn_devs,
         "track_dev_max_m": float(np.abs(d[mission]).max()) if mission.any() else None,
@@ -183,4 +189,4 @@ def track_score(result: RunResult, acquire_m: float | None = None) -> dict[str, 
         "passed_in_order": in_order,
         "mission_time_s": float(t[end] - t[0]) if passed == len(wps) - 1 else None,
         "planned_turns_not_fitted": sum(1 for tt in track.turns if not tt.fitted),
-    }
+    }, straight, d)

@@ -20,7 +20,8 @@ def synthetic(y_e, active, north, east, f=None, f_hat=None):
         tr["f_rad_s2"], tr["f_hat_rad_s2"] = np.asarray(f, float), np.asarray(f_hat, float)
     sc = Scenario(name="synthetic", vessel="x.yaml",
                   waypoints=((0.0, 0.0), (1000.0, 0.0), (1000.0, 5000.0)))
-    cfg = controller_config({"guidance": {"prediction_steps": 0, "acceptance_radius_m": 100.0}})
+    cfg = controller_config({"guidance": {"track": "polyline", "prediction_steps": 0,
+                                          "acceptance_radius_m": 100.0}})
     return score(RunResult(sc, cfg, tr, 1.0, 2, True, 100.0, 0.0))
 
 

@@ -122,3 +122,37 @@ def test_default_preset_sails_a_generated_mission_on_its_planned_track(short_mis
     assert t["rudder_at_limit_fraction"] <= 0.02
     # the same numbers come with metrics.json
     assert score(res)["track"]["turn_dev_max_m"] == pytest.approx(t["turn_dev_max_m"])
+
+
+def test_paper_overshoot_on_a_planned_track_is_not_the_next_corners_planned_cut():
+    # north, east, north: a starboard then a port turn; the planned track cuts the second
+    # corner on its inside, which is beyond the middle leg on the outside of the first turn
+    wps = ((0.0, 0.0), (4000.0, 0.0), (4000.0, 6000.0), (10000.0, 6000.0))
+    track = planned_track(CFG, [Waypoint(n, e) for n, e in wps])
+    s = np.arange(0.0, track.end_s_m + 300.0, 7.0)
+    pts = np.array([track.at(x)[:2] for x in s])
+    n = len(s)
+    tr = {c: np.zeros(n) for c in TRACK_COLUMNS}
+    tr["t_s"] = np.arange(n) * 1.0
+    tr["north_m"], tr["east_m"] = pts[:, 0], pts[:, 1]
+    tr["sog_mps"] = np.full(n, 7.0)
+    idx = passing_indices(wps, pts[:, 0], pts[:, 1])
+    tr["active_index"] = (1 + sum(np.arange(n) >= k for k in idx[:-1])).astype(float)
+    # the controller's y_e is to the active leg (right of it > 0)
+    leg = np.clip(tr["active_index"].astype(int), 1, 3)
+    a, b = np.array(wps)[leg - 1], np.array(wps)[leg]
+    th = np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
+    tr["y_e_m"] = -(pts[:, 0] - a[:, 0]) * np.sin(th) + (pts[:, 1] - a[:, 1]) * np.cos(th)
+    res = RunResult(Scenario(name="zigzag", vessel="x.yaml", waypoints=wps), CFG, tr, 1.0, 3, True,
+                    189.0, 0.0)
+    m = score(res)
+    # sailed exactly: no overshoot, although on the middle leg the ship is well beyond it
+    # on the outside of the first turn while that leg is active (the second corner's cut)
+    on_middle = tr["active_index"] == 2
+    assert (tr["y_e_m"][on_middle] < -50.0).any()
+    assert m["overshoot_metric"] == "planned track"
+    assert m["max_overshoot_m"] == pytest.approx(0.0, abs=0.05)
+    assert m["xte_rms_m"] == pytest.approx(0.0, abs=0.05)
+    polyline = controller_config({"guidance": {"track": "polyline"}})
+    legacy = score(RunResult(res.scenario, polyline, tr, 1.0, 3, True, 189.0, 0.0))
+    assert legacy["overshoot_metric"] == "active leg" and legacy["max_overshoot_m"] > 50.0
