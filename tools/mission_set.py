@@ -83,15 +83,71 @@ def run_mission_set(out: Path, count: int, jobs: int) -> str:
     out.mkdir(parents=True, exist_ok=True)
     (out / "runs.json").write_text(json.dumps({f"{c} | {v}": r for (c, v), r in rows.items()},
                                               indent=1, default=str))
-    lines = [f"## Mission set: {count} generated missions (hil.missions, seed {SEED})\n",
+    return mission_tables(rows, out / "summary.png", f"{count} generated missions (hil.missions, seed {SEED})")
+
+
+# the campaign files' variant names (configs/campaigns/track_*.yaml) -> this module's
+CAMPAIGN_VARIANTS = {"new default": "new default", "new default n=0": "new default, n = 0",
+                     "polyline default (before)": "polyline default (before)",
+                     "ILOS+PID on the planned track": "ILOS+PID on the planned track"}
+CAMPAIGNS = {"paper disturbances": "track_paper", "harder (current 1.5, wind 15)": "track_hard"}
+
+
+def load_campaign(folder: Path) -> dict[str, list[dict[str, Any]]]:
+    """The successful runs of a campaign journal (runs.jsonl), per variant, as track metrics.
+
+    Each row: the run's `track.*` metrics without the prefix, its mission index and
+    waypoints_total; the last journal line of a run wins (a retried run).
+    """
+    by_key: dict[str, dict[str, Any]] = {}
+    for line in (folder / "runs.jsonl").read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue                      # a line cut off mid-write (the campaign reruns it)
+        if r.get("status") == "ok":
+            by_key[r["run_key"]] = r
+    out: dict[str, list[dict[str, Any]]] = {}
+    for r in sorted(by_key.values(), key=lambda x: x["sample"]):
+        row = {k[len("track."):]: v for k, v in r.items() if k.startswith("track.")}
+        row["mission"] = r.get("axis:mission", r["sample"])
+        row["waypoints_total"] = r["waypoints_total"]
+        out.setdefault(CAMPAIGN_VARIANTS.get(r["variant"], r["variant"]), []).append(row)
+    return out
+
+
+def campaign_tables(root: Path, out: Path) -> str:
+    """The mission-set tables and summary figure from the campaigns under root (track_paper,
+    track_hard: `hil campaign configs/campaigns/track_*.yaml --out ROOT/track_*`)."""
+    rows: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    counts = set()
+    for cond, name in CAMPAIGNS.items():
+        folder = root / name
+        if not (folder / "runs.jsonl").exists():
+            continue
+        for variant, r in load_campaign(folder).items():
+            rows[(cond, variant)] = r
+            counts.add(len(r))
+    out.mkdir(parents=True, exist_ok=True)
+    n = "/".join(str(c) for c in sorted(counts))
+    return mission_tables(rows, out / "summary.png", f"{n} generated missions (hil.missions, seed {SEED}; "
+                          f"campaigns under {root})")
+
+
+def mission_tables(rows: dict[tuple[str, str], list[dict[str, Any]]], figure: Path, title: str) -> str:
+    """Per condition set, per variant: the counts of the pass/fail targets and p50/p95/max."""
+    lines = [f"## Mission set: {title}\n",
              "Each cell: p50 / p95 / max over the missions (metrics of hil/track_metrics.py).\n"]
-    for cond in CONDITIONS:
+    conds = [c for c in CONDITIONS if any(k[0] == c for k in rows)]
+    for cond in conds:
         lines.append(f"### {cond} (configs/scenarios/{CONDITIONS[cond]}.yaml)\n")
-        lines.append("| variant | in order | rudder at limit <= 2 % | turns not fitted | "
+        lines.append("| variant | missions | all waypoints in order | rudder at limit <= 2 % | turns not fitted | "
                      + " | ".join(KEYS) + " |")
-        lines.append("|" + " --- |" * (len(KEYS) + 4))
+        lines.append("|" + " --- |" * (len(KEYS) + 5))
         for variant in VARIANTS:
-            r = rows[(cond, variant)]
+            r = rows.get((cond, variant))
+            if not r:
+                continue
             in_order = sum(bool(x["passed_in_order"]) for x in r)
             limit_ok = sum((x["rudder_at_limit_fraction"] or 0.0) <= LIMIT_TARGET for x in r)
             unfitted = sum(x["planned_turns_not_fitted"] for x in r)
@@ -99,10 +155,10 @@ def run_mission_set(out: Path, count: int, jobs: int) -> str:
             for key in KEYS:
                 d = distribution([x[key] for x in r])
                 cells.append("-" if d is None else " / ".join(_fmt(y) for y in d))
-            lines.append(f"| {variant} | {in_order}/{len(r)} | {limit_ok}/{len(r)} | {unfitted} | "
+            lines.append(f"| {variant} | {len(r)} | {in_order} | {limit_ok} | {unfitted} | "
                          + " | ".join(cells) + " |")
         lines.append("")
-    plot_summary(rows, out / "summary.png")
+    plot_summary(rows, figure)
     return "\n".join(lines) + "\n"
 
 
@@ -115,12 +171,13 @@ def plot_summary(rows: dict[tuple[str, str], list[dict[str, Any]]], path: Path) 
 
     shown = ("turn_dev_max_m", "straight_xte_rms_m", "polyline_overshoot_max_m",
              "rudder_at_limit_fraction", "mission_time_s")
-    fig, ax = plt.subplots(len(CONDITIONS), len(shown), figsize=(4 * len(shown), 4.5 * len(CONDITIONS)),
+    conds = [c for c in CONDITIONS if any(k[0] == c for k in rows)]
+    fig, ax = plt.subplots(len(conds), len(shown), figsize=(4 * len(shown), 4.5 * len(conds)),
                            squeeze=False)
-    names = list(VARIANTS)
-    for i, cond in enumerate(CONDITIONS):
+    names = [v for v in VARIANTS if any((c, v) in rows for c in conds)]
+    for i, cond in enumerate(conds):
         for j, key in enumerate(shown):
-            data = [[x[key] for x in rows[(cond, v)] if x[key] is not None] for v in names]
+            data = [[x[key] for x in rows.get((cond, v), []) if x[key] is not None] for v in names]
             a = ax[i, j]
             a.boxplot(data, whis=(5, 95))
             a.set_xticks(range(1, len(names) + 1), [n.replace(" ", "\n", 2) for n in names], fontsize=6)

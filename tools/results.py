@@ -4,6 +4,9 @@
     .venv/bin/python tools/results.py --out out/results              # the paper's missions
     .venv/bin/python tools/results.py --out out/results --missions 50  # + mission set, RTL
     .venv/bin/python tools/results.py --out out/results --only-missions --sweep   # rudder by heading
+    .venv/bin/python tools/results.py --out out/results --only-missions --campaigns out/campaigns --rtl
+        # the mission-set tables from the campaigns' journals (hil campaign
+        # configs/campaigns/track_{paper,hard}.yaml --out out/campaigns/track_{paper,hard}), and RTL
 
 The paper's experiments run as the paper's method ran before the planned track (`POLYLINE`:
 the default preset on the polyline, as in docs/results.md) plus the planned-track rows. The
@@ -131,6 +134,9 @@ def main() -> int:
     ap.add_argument("--missions", type=int, default=0,
                     help="also run the mission set of this many generated missions (and RTL)")
     ap.add_argument("--only-missions", action="store_true", help="skip the paper's missions")
+    ap.add_argument("--campaigns", default=None,
+                    help="folder holding the track_paper / track_hard campaigns: their tables")
+    ap.add_argument("--rtl", action="store_true", help="also RTL from every leg of the paper's mission")
     ap.add_argument("--sweep", action="store_true",
                     help="also the rudder a straight line needs by heading (both condition sets)")
     args = ap.parse_args()
@@ -146,6 +152,18 @@ def main() -> int:
         text = run_mission_set(out / "missions", args.missions, args.jobs)
         text += run_rtl_set(out / "rtl", args.jobs)
         (out / "missions.md").write_text(text)
+        print(text)
+    if args.campaigns:
+        from tools.mission_set import campaign_tables
+
+        text = campaign_tables(Path(args.campaigns), out / "missions")
+        (out / "campaigns.md").write_text(text)
+        print(text)
+    if args.rtl and args.missions <= 0:
+        from tools.mission_set import run_rtl_set
+
+        text = run_rtl_set(out / "rtl", args.jobs)
+        (out / "rtl.md").write_text(text)
         print(text)
     if args.sweep:
         from tools.mission_set import run_heading_sweep
