@@ -136,6 +136,8 @@ def main() -> int:
     ap.add_argument("--only-missions", action="store_true", help="skip the paper's missions")
     ap.add_argument("--campaigns", default=None,
                     help="folder holding the track_paper / track_hard campaigns: their tables")
+    ap.add_argument("--only", default=None, metavar="REGEX",
+                    help="the paper's missions: only the rows whose name matches (a quick check)")
     ap.add_argument("--rtl", action="store_true", help="also RTL from every leg of the paper's mission")
     ap.add_argument("--sweep", action="store_true",
                     help="also the rudder a straight line needs by heading (both condition sets)")
@@ -143,7 +145,7 @@ def main() -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if not args.only_missions:
-        text = paper_experiments(out, args.jobs)
+        text = paper_experiments(out, args.jobs, args.only)
         (out / "results.md").write_text(text)
         print(text)
     if args.missions > 0:
@@ -174,10 +176,20 @@ def main() -> int:
     return 0
 
 
-def paper_experiments(out: Path, jobs_n: int) -> str:
-    """The paper's two missions: its method's rows (as before) and the planned-track rows."""
-    jobs = [(s, n, sets) for s, variants in EXPERIMENTS.items() for n, sets in variants]
-    jobs += [(s, n, sets) for s in PLANNED_ON for n, sets in PLANNED]
+def paper_experiments(out: Path, jobs_n: int, only: str | None = None) -> str:
+    """The paper's two missions: its method's rows (as before) and the planned-track rows.
+
+    only: a regular expression; then only the rows whose name matches (and each mission's
+    first row, the planned table's 'before'), and no PESO/LESO ratio table.
+    """
+    import re
+
+    keep = (lambda name: True) if only is None else (lambda name: re.search(only, name) is not None)
+    experiments = {s: [(n, v) for k, (n, v) in enumerate(variants) if k == 0 or keep(n)]
+                   for s, variants in EXPERIMENTS.items()}
+    planned = [(n, v) for n, v in PLANNED if keep(n)]
+    jobs = [(s, n, sets) for s, variants in experiments.items() for n, sets in variants]
+    jobs += [(s, n, sets) for s in PLANNED_ON for n, sets in planned]
     results: dict[str, dict[str, tuple[Any, dict]]] = {s: {} for s in EXPERIMENTS}
     with ProcessPoolExecutor(jobs_n) as ex:
         for scen, name, result, metrics in ex.map(_run, jobs):
@@ -185,7 +197,7 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
             slug = "".join(c if c.isalnum() or c in "-." else "_" for c in name)
             write_run(result, metrics, out / scen / slug)
     lines = []
-    for scen, variants in EXPERIMENTS.items():
+    for scen, variants in experiments.items():
         lines.append(f"### {scen}\n")
         lines.append("| variant | " + " | ".join(COLUMNS) + " |")
         lines.append("|" + " --- |" * (len(COLUMNS) + 1))
@@ -197,7 +209,7 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
     for scen in PLANNED_ON:
         before = EXPERIMENTS[scen][0][0]          # the default preset's first row: polyline
         rows = [(f"{before} (polyline, before)", results[scen][before][1])]
-        rows += [(n, results[scen][n][1]) for n, _ in PLANNED]
+        rows += [(n, results[scen][n][1]) for n, _ in planned]
         lines.append(f"### {scen}: planned track (hil/track_metrics.py)\n")
         lines.append("| variant | " + " | ".join(TRACK_COLUMNS) + " | overshoot per turn | dev per turn |")
         lines.append("|" + " --- |" * (len(TRACK_COLUMNS) + 3))
@@ -208,7 +220,9 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
             lines.append(f"| {name} | " + " | ".join(fmt(t[c]) for c in TRACK_COLUMNS) + f" | {per} | {dev} |")
         lines.append("")
         plot_compare([("polyline default", results[scen][before][0])]
-                     + [(n, results[scen][n][0]) for n, _ in PLANNED], out / f"{scen}_planned_compare.png")
+                     + [(n, results[scen][n][0]) for n, _ in planned], out / f"{scen}_planned_compare.png")
+    if only is not None:
+        return "\n".join(lines) + "\n"
     lines.append("### PESO / LESO ratios on paper_observer (paper: TEEF 0.70, TEER 0.81)\n")
     lines.append("| pair | TEEF ratio | TEER ratio |")
     lines.append("| --- | --- | --- |")
