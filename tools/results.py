@@ -180,7 +180,7 @@ def paper_experiments(out: Path, jobs_n: int, only: str | None = None) -> str:
     """The paper's two missions: its method's rows (as before) and the planned-track rows.
 
     only: a regular expression; then only the rows whose name matches (and each mission's
-    first row, the planned table's 'before'), and no PESO/LESO ratio table.
+    first row, the planned table's 'before'); the PESO/LESO ratios of the pairs present.
     """
     import re
 
@@ -221,12 +221,12 @@ def paper_experiments(out: Path, jobs_n: int, only: str | None = None) -> str:
         lines.append("")
         plot_compare([("polyline default", results[scen][before][0])]
                      + [(n, results[scen][n][0]) for n, _ in planned], out / f"{scen}_planned_compare.png")
-    if only is not None:
-        return "\n".join(lines) + "\n"
     lines.append("### PESO / LESO ratios on paper_observer (paper: TEEF 0.70, TEER 0.81)\n")
     lines.append("| pair | TEEF ratio | TEER ratio |")
     lines.append("| --- | --- | --- |")
     for a, b in PAIRS:
+        if a not in results["paper_observer"] or b not in results["paper_observer"]:
+            continue                                 # a subset (--only) without this pair
         ma, mb = results["paper_observer"][a][1], results["paper_observer"][b][1]
         if max(ma["teef"], mb["teef"]) > DIVERGED_TEEF:
             which = a if ma["teef"] > DIVERGED_TEEF else b
