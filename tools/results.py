@@ -4,6 +4,9 @@
     .venv/bin/python tools/results.py --out out/results              # the paper's missions
     .venv/bin/python tools/results.py --out out/results --missions 50  # + mission set, RTL
     .venv/bin/python tools/results.py --out out/results --only-missions --sweep   # rudder by heading
+    .venv/bin/python tools/results.py --out out/results --only-missions --campaigns out/campaigns --rtl
+        # the mission-set tables from the campaigns' journals (hil campaign
+        # configs/campaigns/track_{paper,hard}.yaml --out out/campaigns/track_{paper,hard}), and RTL
 
 The paper's experiments run as the paper's method ran before the planned track (`POLYLINE`:
 the default preset on the polyline, as in docs/results.md) plus the planned-track rows. The
@@ -131,13 +134,18 @@ def main() -> int:
     ap.add_argument("--missions", type=int, default=0,
                     help="also run the mission set of this many generated missions (and RTL)")
     ap.add_argument("--only-missions", action="store_true", help="skip the paper's missions")
+    ap.add_argument("--campaigns", default=None,
+                    help="folder holding the track_paper / track_hard campaigns: their tables")
+    ap.add_argument("--only", default=None, metavar="REGEX",
+                    help="the paper's missions: only the rows whose name matches (a quick check)")
+    ap.add_argument("--rtl", action="store_true", help="also RTL from every leg of the paper's mission")
     ap.add_argument("--sweep", action="store_true",
                     help="also the rudder a straight line needs by heading (both condition sets)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if not args.only_missions:
-        text = paper_experiments(out, args.jobs)
+        text = paper_experiments(out, args.jobs, args.only)
         (out / "results.md").write_text(text)
         print(text)
     if args.missions > 0:
@@ -146,6 +154,18 @@ def main() -> int:
         text = run_mission_set(out / "missions", args.missions, args.jobs)
         text += run_rtl_set(out / "rtl", args.jobs)
         (out / "missions.md").write_text(text)
+        print(text)
+    if args.campaigns:
+        from tools.mission_set import campaign_tables
+
+        text = campaign_tables(Path(args.campaigns), out / "missions")
+        (out / "campaigns.md").write_text(text)
+        print(text)
+    if args.rtl and args.missions <= 0:
+        from tools.mission_set import run_rtl_set
+
+        text = run_rtl_set(out / "rtl", args.jobs)
+        (out / "rtl.md").write_text(text)
         print(text)
     if args.sweep:
         from tools.mission_set import run_heading_sweep
@@ -156,10 +176,20 @@ def main() -> int:
     return 0
 
 
-def paper_experiments(out: Path, jobs_n: int) -> str:
-    """The paper's two missions: its method's rows (as before) and the planned-track rows."""
-    jobs = [(s, n, sets) for s, variants in EXPERIMENTS.items() for n, sets in variants]
-    jobs += [(s, n, sets) for s in PLANNED_ON for n, sets in PLANNED]
+def paper_experiments(out: Path, jobs_n: int, only: str | None = None) -> str:
+    """The paper's two missions: its method's rows (as before) and the planned-track rows.
+
+    only: a regular expression; then only the rows whose name matches (and each mission's
+    first row, the planned table's 'before'); the PESO/LESO ratios of the pairs present.
+    """
+    import re
+
+    keep = (lambda name: True) if only is None else (lambda name: re.search(only, name) is not None)
+    experiments = {s: [(n, v) for k, (n, v) in enumerate(variants) if k == 0 or keep(n)]
+                   for s, variants in EXPERIMENTS.items()}
+    planned = [(n, v) for n, v in PLANNED if keep(n)]
+    jobs = [(s, n, sets) for s, variants in experiments.items() for n, sets in variants]
+    jobs += [(s, n, sets) for s in PLANNED_ON for n, sets in planned]
     results: dict[str, dict[str, tuple[Any, dict]]] = {s: {} for s in EXPERIMENTS}
     with ProcessPoolExecutor(jobs_n) as ex:
         for scen, name, result, metrics in ex.map(_run, jobs):
@@ -167,7 +197,7 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
             slug = "".join(c if c.isalnum() or c in "-." else "_" for c in name)
             write_run(result, metrics, out / scen / slug)
     lines = []
-    for scen, variants in EXPERIMENTS.items():
+    for scen, variants in experiments.items():
         lines.append(f"### {scen}\n")
         lines.append("| variant | " + " | ".join(COLUMNS) + " |")
         lines.append("|" + " --- |" * (len(COLUMNS) + 1))
@@ -179,7 +209,7 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
     for scen in PLANNED_ON:
         before = EXPERIMENTS[scen][0][0]          # the default preset's first row: polyline
         rows = [(f"{before} (polyline, before)", results[scen][before][1])]
-        rows += [(n, results[scen][n][1]) for n, _ in PLANNED]
+        rows += [(n, results[scen][n][1]) for n, _ in planned]
         lines.append(f"### {scen}: planned track (hil/track_metrics.py)\n")
         lines.append("| variant | " + " | ".join(TRACK_COLUMNS) + " | overshoot per turn | dev per turn |")
         lines.append("|" + " --- |" * (len(TRACK_COLUMNS) + 3))
@@ -190,11 +220,13 @@ def paper_experiments(out: Path, jobs_n: int) -> str:
             lines.append(f"| {name} | " + " | ".join(fmt(t[c]) for c in TRACK_COLUMNS) + f" | {per} | {dev} |")
         lines.append("")
         plot_compare([("polyline default", results[scen][before][0])]
-                     + [(n, results[scen][n][0]) for n, _ in PLANNED], out / f"{scen}_planned_compare.png")
+                     + [(n, results[scen][n][0]) for n, _ in planned], out / f"{scen}_planned_compare.png")
     lines.append("### PESO / LESO ratios on paper_observer (paper: TEEF 0.70, TEER 0.81)\n")
     lines.append("| pair | TEEF ratio | TEER ratio |")
     lines.append("| --- | --- | --- |")
     for a, b in PAIRS:
+        if a not in results["paper_observer"] or b not in results["paper_observer"]:
+            continue                                 # a subset (--only) without this pair
         ma, mb = results["paper_observer"][a][1], results["paper_observer"][b][1]
         if max(ma["teef"], mb["teef"]) > DIVERGED_TEEF:
             which = a if ma["teef"] > DIVERGED_TEEF else b
