@@ -8,6 +8,7 @@ so a rule such as "a new mission restarts AUTO" lives in one place.
 from __future__ import annotations
 
 import logging
+import math
 from typing import Any
 
 from autopilot.mission import MissionItem
@@ -110,8 +111,14 @@ class ModeManager:
             self.mode.set_target(nav, lat_deg, lon_deg)
 
     def manual_input(self, steer: float, stamp_s: float) -> None:
-        """Pilot steering, -1 (port) .. +1 (starboard), received at stamp_s (control clock) [s]."""
-        self.ctx.manual = ManualInput(steer, stamp_s)
+        """Pilot steering, -1 (port) .. +1 (starboard), received at stamp_s (control clock) [s].
+
+        Any source's value is bounded here as well (non-finite: ignored; beyond +-1: full
+        deflection), so no input path can ask MANUAL for more than the rudder limit.
+        """
+        if not math.isfinite(steer):
+            return
+        self.ctx.manual = ManualInput(max(-1.0, min(1.0, steer)), stamp_s)
 
     def set_target_speed(self, speed_mps: float | None) -> None:
         """Target speed [m/s]; None = back to the configured cruise speed."""

@@ -8,7 +8,8 @@ from autopilot.modes.base import GUIDED, HOLD
 
 
 @pytest.mark.parametrize("y, pwm, expected", [(500, None, 0.5), (-1000, None, -1.0), (None, 1250, -0.5),
-                                              (None, 2000, 1.0)])
+                                              (None, 2000, 1.0), (None, 2200, 1.0), (None, 800, -1.0),
+                                              (None, 2001, 1.0)])
 def test_manual_control_and_rc_override_set_the_manual_input(bench, y, pwm, expected):
     bench.control_clock.advance(7.0)
     if y is not None:
