@@ -398,13 +398,18 @@ class LoopStats:
 
 def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
              duration_s: float, stop: threading.Event, start: threading.Event,
-             clock: Clock) -> LoopStats:
+             clock: Clock, hold_clock_runs: bool = False) -> LoopStats:
     """Run the ship on the wall-clock schedule until stop, or duration_s of simulated time.
 
     Args:
         ship, out, truth: the parts. speed: simulated seconds per wall second, > 0.
         duration_s: simulated end time [s]. stop: set to end. start: set to release the
             hold (set it before calling for no hold). clock: the wall clock (monotonic).
+        hold_clock_runs: while held, the frames' time runs in real time with the ship pinned
+            at its initial state (one frame per sample period), and once released the frames
+            carry simulated time plus the time held (`hil sitl`: a hold of minutes, which
+            the vehicle's liveness checks must see as a live position; the truth's t_s stays
+            simulated time from the release). Default: time stays 0 while held (hil run).
     Returns:
         The loop's counters.
     """
@@ -413,18 +418,28 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
     # one is its first step): the autopilot uses the first (the second has the same
     # time_boot_ms), and both runners see the same noise sequence afterwards.
     first = ship.sample()
-    next_frame = clock.now()
+    next_frame = wall_hold0 = clock.now()
+    offset = 0.0
+    sample_s = ship.sc.controller_period_s
     while not start.is_set() and not stop.is_set():
         now = clock.now()
         ship.service_links(now)
         if now >= next_frame:
-            out.send(first, ship.frame)
-            next_frame = now + HOLD_FRAME_PERIOD_S
+            if hold_clock_runs:
+                offset = math.floor((now - wall_hold0) / sample_s) * sample_s
+                out.send(dataclasses.replace(first, stamp_s=offset), ship.frame)
+                next_frame = now + sample_s
+            else:
+                out.send(first, ship.frame)
+                next_frame = now + HOLD_FRAME_PERIOD_S
         stop.wait(0.01)
     if stop.is_set():
         return st
-    log.info("released at t = %.1f s, speed %.1fx", ship.t_s, speed)
-    out.send(first, ship.frame)
+    if hold_clock_runs:
+        offset += sample_s                  # the released t = 0 is the next instant
+    log.info("released at t = %.1f s, speed %.1fx (frames stamped +%.1f s)", ship.t_s, speed, offset)
+    if not hold_clock_runs:
+        out.send(first, ship.frame)
     period = ship.sim.dt_s / speed
     wall0 = wall_start = clock.now()
     k0 = 0
@@ -445,7 +460,7 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
             wall0, k0 = now, ship.steps
         if ship.at_sample:
             nav = ship.sample()
-            out.send(nav, ship.frame)
+            out.send(dataclasses.replace(nav, stamp_s=nav.stamp_s + offset) if offset else nav, ship.frame)
             truth.write(ship.truth_row())
             st.samples += 1
         ship.step(now)
@@ -656,6 +671,9 @@ def add_sitl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--truth", default=None, help="write the truth CSV here")
     p.add_argument("--hold", action="store_true",
                    help="keep time at 0 (sending the t = 0 sample) until SIGUSR1")
+    p.add_argument("--hold-clock-runs", action="store_true",
+                   help="with --hold: the frames' time runs in real time while held, the ship pinned "
+                        "at its initial state (hil sitl: a vehicle sees a live position for minutes)")
     p.add_argument("--servo", choices=["embedded", "external"], default="embedded",
                    help="external: no simulated servo node; a real servo on the bus (socketcan can0) "
                         "answers the autopilot and its Status is the ship's rudder (docs/hil.md)")
@@ -736,7 +754,8 @@ def run_sitl_process(args: argparse.Namespace) -> int:
                 stats: LoopStats = run_lockstep_loop(ship, out, truth, bus, duration, stop, start,
                                                      MonotonicClock(), control_period, args.lockstep_timeout_s)
             else:
-                stats = run_loop(ship, out, truth, args.speed, duration, stop, start, MonotonicClock())
+                stats = run_loop(ship, out, truth, args.speed, duration, stop, start, MonotonicClock(),
+                                 hold_clock_runs=args.hold_clock_runs)
         finally:
             truth.close()
             out.close()

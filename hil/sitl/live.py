@@ -8,8 +8,10 @@ Nothing is uploaded, set or armed here. The vehicle sends MAVLink to udp 127.0.0
 (14550: QGroundControl's default, as ArduPilot SITL's output), listens for a second
 station on its udpin port, and sends a copy to a private port this process watches
 (passively: no heartbeat of ours, so the vehicle's GCS failsafe sees only real stations).
-By default the ship waits at the scenario's initial state (the simulator held at t = 0,
-the t = 0 fix sent at 5 Hz) until the vehicle is armed in AUTO or GUIDED: setting up a
+By default the ship waits at the scenario's initial state (the simulator held, the
+frames' time running in real time with the ship pinned there, so the vehicle's position
+stays live: `sim-bridge sitl --hold --hold-clock-runs`) until the vehicle is armed in AUTO
+or GUIDED: setting up a
 mission takes minutes of wall time, and a ship that sailed meanwhile would start the
 mission from wherever it drifted, not from the scenario's start. `--start-now` releases
 time at once (the ship sails on the initial rudder). Ctrl-C stops both processes.
@@ -122,7 +124,8 @@ def serve_sitl(scenario: Scenario, out_dir: str | Path, speed: float = 1.0, gcs_
     sim_argv = [python, "-m", "sim_bridge.sitl", "--scenario", str(out / "scenario.yaml"), "--speed", f"{speed:g}",
                 "--nav-url", f"udpout:127.0.0.1:{ports.run.nav_port}", "--can-channel", ports.run.can_group,
                 "--can-port", str(ports.run.can_port), "--truth", str(out / "truth.csv"), "--log-level", "INFO"]
-    sim = ManagedProcess("simulator", sim_argv + ([] if start_now else ["--hold"]), out / "sim.log",
+    sim = ManagedProcess("simulator", sim_argv + ([] if start_now else ["--hold", "--hold-clock-runs"]),
+                         out / "sim.log",
                          stdout_path=out / "sim-summary.json", may_finish=True)
     tel = Telemetry()
     monitor: GroundStation | None = None

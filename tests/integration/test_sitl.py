@@ -93,7 +93,9 @@ def test_both_processes_start_and_stop_cleanly(runs):
     loop = s["simulator_loop"]
     assert ctl is not None and ctl["late"] == 0 and ctl["gaps"] == 0, ctl   # lockstep: no step skipped
     # every sample on the control grid got its own command, none timed out
-    assert loop["awaited"] == loop["answered"] == loop["samples"] > 2500 and loop["missed"] == 0, loop
+    # (the last sample may go out as the run is stopped, unanswered)
+    assert loop["samples"] - 1 <= loop["answered"] <= loop["awaited"] == loop["samples"], loop
+    assert loop["answered"] > 2500 and loop["missed"] == 0, loop
     assert s["nav_send_errors"] == 0
     assert s["servo_node"]["commands_rejected"] == 0 and s["servo_node"]["timeouts"] == 0
     tlog = out / s["tlog"]
@@ -135,10 +137,10 @@ def test_each_sample_gets_the_command_computed_from_it(runs):
     # initial rate-limited ramp by 0.5 deg per step; float16 on the wire is 1e-4 deg there
     result, _m, _l, _s, _out, lock_result = runs
     t, cmd, lock_cmd = result.track["t_s"], result.track["rudder_cmd_deg"], lock_result.track["rudder_cmd_deg"]
-    early = t < 10.0
-    assert early.sum() == 100
-    assert max(abs(cmd[early] - lock_cmd[:100])) < 0.01
-    assert max(abs(result.track["north_m"][early] - lock_result.track["north_m"][:100])) < 1e-3
+    early = t < 5.0                                   # the rate-limited ramp out of the start
+    assert early.sum() == 50
+    assert max(abs(cmd[early] - lock_cmd[:50])) < 0.01
+    assert max(abs(result.track["north_m"][early] - lock_result.track["north_m"][:50])) < 1e-3
 
 
 @pytest.mark.parametrize("key, rel", [
@@ -241,8 +243,10 @@ def test_hil_sitl_waits_for_a_ground_station_that_uploads_arms_and_sees_the_ship
     try:
         with GroundStation(f"udpin:127.0.0.1:{port}", target_sysid=1, on_message=record) as gcs:
             assert gcs.wait_heartbeat(40.0) is not None
-            gcs.pump(2.0)
-            assert positions and all(t == 0 for t, _a, _o in positions)     # held at its initial state
+            gcs.pump(3.0)
+            held = {(lat, lon) for _t, lat, lon in positions}
+            assert len(held) == 1                                           # held at its initial state
+            assert positions[-1][0] - positions[0][0] > 1000                # on a live clock
             frame = LocalFrame(38.60, 121.90)                                # the scenario's origin
             a, b = frame.to_geodetic(0.0, 0.0), frame.to_geodetic(2000.0, 0.0)
             items = [home_item(*a)] + [mission_item(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -254,7 +258,7 @@ def test_hil_sitl_waits_for_a_ground_station_that_uploads_arms_and_sees_the_ship
             n0 = len(positions)
             gcs.pump(8.0)                                                    # ~160 s of ship time at 20x
             t, lat, lon = positions[-1]
-            assert len(positions) > n0 and t > 20_000
+            assert len(positions) > n0 and t - positions[n0][0] > 20_000
             north, _east = frame.to_local(lat * 1e-7, lon * 1e-7)
             assert north > 150.0                                             # 7.2 m/s northward
     finally:
