@@ -18,7 +18,8 @@ and before sample k+1 is sent; a sample without one is counted in `e2e_unmatched
 Latency = kernel receive stamp of that CAN frame (SO_TIMESTAMPNS) - wall time just before
 the first nav datagram of the sample went out; both are `time.time()` stamps.
 
-Run: `python tools/bench_e2e.py` (prints JSON); `tools/bench.py --only e2e_latency_p50_ms`.
+Run: `python tools/bench_e2e.py [--samples 400] [--period-ms 10]` (prints JSON);
+`tools/bench.py --only e2e_latency_p50_ms` (the defaults: 400 samples 10 ms apart, 10x).
 """
 from __future__ import annotations
 
@@ -69,6 +70,12 @@ def _command_timing() -> str | None:
     arrive after the next sample, and count as unmatched)."""
     names = {f.name for f in dataclasses.fields(CanServoConfig)}
     return "on_step" if "command_timing" in names else None
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time [s] of a process (Linux /proc; 10 ms ticks)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _pct(sorted_ms: list[float], q: float) -> float:
@@ -173,7 +180,11 @@ def bench_e2e_latency(samples: int = 400, period_s: float = 0.01, warmup: int = 
             gcs.execute(M.MAV_CMD_MISSION_START, 0, 0)
             halt.set()
             feeder.join(2.0)
-            return _measure(sim, gcs, ship, clock_k[0], frame, scenario, samples, period_s, warmup, trace)
+            cpu0 = _cpu_s(proc.pid)
+            out = _measure(sim, gcs, ship, clock_k[0], frame, scenario, samples, period_s, warmup, trace)
+            # the autopilot's CPU time per sample: what the code costs, whatever the load
+            out["e2e_autopilot_cpu_ms_per_sample"] = round((_cpu_s(proc.pid) - cpu0) * 1000.0 / (samples + warmup), 3)
+            return out
         finally:
             halt.set()
             proc.send_signal(signal.SIGTERM)
@@ -255,5 +266,16 @@ def _measure(sim: _Sim, gcs: GroundStation, ship0: NavState, k0: int, frame: Loc
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=400)
+    ap.add_argument("--period-ms", type=float, default=10.0, help="wall time between samples")
+    args = ap.parse_args(argv)
+    print(json.dumps(bench_e2e_latency(args.samples, args.period_ms / 1000.0)))
+    return 0
+
+
 if __name__ == "__main__":
-    print(json.dumps(bench_e2e_latency()))
+    raise SystemExit(main())
