@@ -250,13 +250,23 @@ def run_rtl(job: tuple[int, list[str]]) -> dict[str, Any]:
             "warnings": [w.text() for w in (rtl_track.warnings if rtl_track is not None else ())]}
 
 
-def run_rtl_set(out: Path, jobs: int) -> str:
-    """RTL from the middle of each of the paper mission's five legs: new default and polyline."""
+def run_rtl_set(out: Path, jobs: int, only_default: bool = False) -> str:
+    """RTL from the middle of each of the paper mission's five legs: new default and polyline.
+
+    Each result is appended to out/rtl.jsonl as it comes back (a stopped run keeps them);
+    only_default: the new default only.
+    """
     variants = {"new default": [], "polyline default (before)": VARIANTS["polyline default (before)"]}
+    if only_default:
+        variants = {"new default": []}
     work = [(leg, v) for v in variants.values() for leg in range(1, 6)]
-    with ProcessPoolExecutor(jobs) as ex:
-        res = list(ex.map(run_rtl, work))
     out.mkdir(parents=True, exist_ok=True)
+    res = []
+    with ProcessPoolExecutor(jobs) as ex, (out / "rtl.jsonl").open("a") as journal:
+        for r in ex.map(run_rtl, work):
+            res.append(r)
+            journal.write(json.dumps(r) + "\n")
+            journal.flush()
     (out / "rtl.json").write_text(json.dumps(res, indent=1))
     lines = ["## RTL from the middle of every leg of the paper's mission (paper disturbances)\n",
              "| variant | leg | home reached | RTL time [s] | rudder at limit | rudder rms [deg] "

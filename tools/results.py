@@ -139,6 +139,7 @@ def main() -> int:
     ap.add_argument("--only", default=None, metavar="REGEX",
                     help="the paper's missions: only the rows whose name matches (a quick check)")
     ap.add_argument("--rtl", action="store_true", help="also RTL from every leg of the paper's mission")
+    ap.add_argument("--rtl-default-only", action="store_true", help="RTL: the new default only")
     ap.add_argument("--sweep", action="store_true",
                     help="also the rudder a straight line needs by heading (both condition sets)")
     args = ap.parse_args()
@@ -164,7 +165,7 @@ def main() -> int:
     if args.rtl and args.missions <= 0:
         from tools.mission_set import run_rtl_set
 
-        text = run_rtl_set(out / "rtl", args.jobs)
+        text = run_rtl_set(out / "rtl", args.jobs, args.rtl_default_only)
         (out / "rtl.md").write_text(text)
         print(text)
     if args.sweep:
