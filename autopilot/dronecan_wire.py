@@ -5,13 +5,8 @@ A leaf module (imports only dronecan, python-can, the standard library and
 and the simulated servo node (`sim_bridge.can_servo_node`) speak exactly the same wire.
 
 Serialization, transfer IDs in the tail byte, multi-frame splitting and the transfer
-CRC come from the `dronecan` package (`Transfer.to_frames`, `Transfer.from_frames`), with
-one exception: the two messages of the rudder's control path, actuator `Status` and a
-single-frame `ArrayCommand`, are packed and read here with `struct` and a table CRC
-(`encode_status`, the Receiver's fast path), because pydronecan's pure-Python bit codec
-and CRC cost 0.1-0.3 ms per message, most of a command -> Status round trip (docs/can.md).
-tests/autopilot/test_dronecan_wire.py checks them byte for byte against pydronecan
-(float16 rounding, NaN and saturation as libuavcan's). What this module adds:
+CRC all come from the `dronecan` package (`Transfer.to_frames`, `Transfer.from_frames`);
+nothing here packs bits by hand. What this module adds:
 
 - `check_bus_params` / `open_can_bus`: the bus from one line of config, refusing IPv4
   multicast and non interface-local IPv6 groups for `udp_multicast` (docs/can.md).
@@ -34,7 +29,6 @@ import collections
 import ipaddress
 import logging
 import math
-import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -357,10 +351,6 @@ def encode_transfer(payload: Any, source_node_id: int, transfer_id: int, priorit
         python-can messages (extended IDs) in send order.
     """
     service = dest_node_id is not None
-    if not service:
-        fast = _fast_encode(payload, source_node_id, transfer_id, priority)
-        if fast is not None:
-            return fast
     t = Transfer(payload=payload, source_node_id=source_node_id, transfer_id=transfer_id,
                  transfer_priority=priority, dest_node_id=dest_node_id,
                  service_not_message=service, request_not_response=request)
@@ -420,158 +410,6 @@ def make_node_info_response(name: str, uptime_s: float, health: int, mode: int,
     resp.software_version.minor = sw_minor
     resp.name = name
     return resp
-
-
-# ---------------------------------------------------------------------------------------
-# The control path's two messages without pydronecan's codec (module doc)
-
-_F32 = struct.Struct("<f")
-_U32 = struct.Struct("<I")
-_STATUS = struct.Struct("<BHHHB")          # actuator_id, position, force, speed (float16 bits), power
-_COMMAND = struct.Struct("<BBH")           # actuator_id, command_type, command_value (float16 bits)
-_F16_MAGIC = _F32.unpack(_U32.pack(15 << 23))[0]
-FLT_MAX = 3.4028234663852886e38
-
-
-def f16_bits(x: float) -> int:
-    """float -> IEEE half bits as libuavcan (and pydronecan's f16_from_f32) round them:
-    NaN 0x7FFF, beyond the range +-inf (0x7C00), else round to nearest."""
-    if math.isnan(x):
-        return 0x7FFF
-    if abs(x) > FLT_MAX:
-        x = math.copysign(math.inf, x)
-    u = _U32.unpack(_F32.pack(x))[0]
-    sign = u & 0x80000000
-    u ^= sign
-    if u >= 0x7F800000:
-        out = 0x7C00                                        # (NaN handled above)
-    else:
-        u &= 0xFFFFF000
-        f = _F32.unpack(_U32.pack(u))[0] * _F16_MAGIC
-        u = (_U32.unpack(_F32.pack(f))[0] + 0x1000) & 0xFFFFFFFF
-        if u > (31 << 23):
-            u = 31 << 23
-        out = (u >> 13) & 0xFFFF
-    return out | (sign >> 16)
-
-
-def f16_value(bits: int) -> float:
-    """IEEE half bits -> float (as pydronecan's f32_from_f16 gives them)."""
-    return struct.unpack("<e", struct.pack("<H", bits))[0]
-
-
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
-
-
-def crc16(data: bytes, initial: int) -> int:
-    """CRC-16-CCITT (poly 0x1021, no reflection), from `initial` (the data type's base CRC)."""
-    crc = initial
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ b) & 0xFF]
-    return crc
-
-
-_STATUS_BASE_CRC = Transfer(payload=uavcan.equipment.actuator.Status()).data_type_crc
-
-
-def encode_status(source_node_id: int, transfer_id: int, priority: int, actuator_id: int,
-                  position: float, speed: float = math.nan, force: float = math.nan,
-                  power_rating_pct: int = 127) -> list[can.Message]:
-    """uavcan.equipment.actuator.Status as its two CAN frames (= encode_transfer(make_status(...)))."""
-    payload = _STATUS.pack(actuator_id & 0xFF, f16_bits(position), f16_bits(force), f16_bits(speed),
-                           power_rating_pct & 0x7F)
-    crc = crc16(payload, _STATUS_BASE_CRC)
-    tid = transfer_id & 0x1F
-    can_id = ((priority & 0x1F) << 24) | (DTID_ACTUATOR_STATUS << 8) | (source_node_id & 0x7F)
-    first = bytes((crc & 0xFF, crc >> 8)) + payload[:5] + bytes((0x80 | tid,))
-    second = payload[5:] + bytes((0x40 | 0x20 | tid,))
-    return [can.Message(arbitration_id=can_id, is_extended_id=True, data=first),
-            can.Message(arbitration_id=can_id, is_extended_id=True, data=second)]
-
-
-_STATUS_TYPE = dronecan.get_dronecan_data_type(uavcan.equipment.actuator.Status())
-_ARRAY_COMMAND_TYPE = dronecan.get_dronecan_data_type(uavcan.equipment.actuator.ArrayCommand())
-
-
-def encode_array_command(source_node_id: int, transfer_id: int, priority: int, actuator_id: int,
-                         command_type: int, value: float) -> list[can.Message]:
-    """A one-entry uavcan.equipment.actuator.ArrayCommand as its single CAN frame."""
-    can_id = ((priority & 0x1F) << 24) | (DTID_ARRAY_COMMAND << 8) | (source_node_id & 0x7F)
-    data = _COMMAND.pack(actuator_id & 0xFF, command_type & 0xFF, f16_bits(value)) + \
-        bytes((0x80 | 0x40 | (transfer_id & 0x1F),))
-    return [can.Message(arbitration_id=can_id, is_extended_id=True, data=data)]
-
-
-def _fast_encode(payload: Any, source_node_id: int, transfer_id: int, priority: int) -> list[can.Message] | None:
-    """encode_transfer of a Status or one-entry ArrayCommand message without the library's
-    codec; None for anything else."""
-    kind = getattr(payload, "_type", None)
-    if kind is _STATUS_TYPE:
-        return encode_status(source_node_id, transfer_id, priority, int(payload.actuator_id),
-                             float(payload.position), float(payload.speed), float(payload.force),
-                             int(payload.power_rating_pct))
-    if kind is _ARRAY_COMMAND_TYPE and len(payload.commands) == 1:
-        c = payload.commands[0]
-        return encode_array_command(source_node_id, transfer_id, priority, int(c.actuator_id),
-                                    int(c.command_type), float(c.command_value))
-    return None
-
-
-@dataclass(frozen=True)
-class StatusPayload:
-    """A decoded actuator Status (the attributes pydronecan's object has)."""
-
-    actuator_id: int
-    position: float
-    force: float
-    speed: float
-    power_rating_pct: int
-
-
-@dataclass(frozen=True)
-class CommandEntry:
-    """One entry of a decoded ArrayCommand (pydronecan's attribute names)."""
-
-    actuator_id: int
-    command_type: int
-    command_value: float
-
-
-@dataclass(frozen=True)
-class ArrayCommandPayload:
-    """A decoded ArrayCommand (`commands`, as pydronecan's object)."""
-
-    commands: tuple[CommandEntry, ...]
-
-
-def _fast_decode(cid: "CanId", frames: list[Frame]) -> Any:
-    """The Status / single-frame ArrayCommand payload, or None: not one of them (the library
-    decodes it). Raises ValueError on a bad transfer CRC."""
-    if cid.service:
-        return None
-    if cid.data_type_id == DTID_ACTUATOR_STATUS and len(frames) == 2:
-        data = bytes(frames[0].bytes[:-1]) + bytes(frames[1].bytes[:-1])
-        crc, payload = data[0] | (data[1] << 8), data[2:]
-        if len(payload) != 8 or crc16(payload, _STATUS_BASE_CRC) != crc:
-            raise ValueError("Status: transfer CRC mismatch")
-        a, pos, force, speed, power = _STATUS.unpack(payload)
-        return StatusPayload(a, f16_value(pos), f16_value(force), f16_value(speed), power & 0x7F)
-    if cid.data_type_id == DTID_ARRAY_COMMAND and len(frames) == 1:
-        payload = bytes(frames[0].bytes[:-1])
-        return ArrayCommandPayload(tuple(
-            CommandEntry(a, c, f16_value(v)) for a, c, v in
-            (_COMMAND.unpack_from(payload, i) for i in range(0, len(payload), 4))))
-    return None
 
 
 # ---------------------------------------------------------------------------------------
@@ -751,13 +589,6 @@ class Receiver:
                 return self._reject(now_s, f"DTID {cid.data_type_id}: {size} bytes, want {want}")
             if cid.data_type_id == DTID_ARRAY_COMMAND and (size == 0 or size % 4):
                 return self._reject(now_s, f"ArrayCommand: {size} bytes")
-        try:
-            fast = _fast_decode(cid, frames)
-        except ValueError as err:
-            return self._reject(now_s, f"{type(err).__name__}: {err}")
-        if fast is not None:
-            c.accepted += 1
-            return Received(cid, frames[-1].bytes[-1] & 0x1F, fast)
         t = Transfer()
         try:
             t.from_frames(frames)

@@ -123,6 +123,7 @@ class CanServoNode:
         self._timed_out = False
         self._new_command = False
         self._speed_rad_s = 0.0
+        self._status_msg = wire.make_status(cfg.actuator_id, 0.0)
         self.safety_off: bool | None = None   # last SafetyState seen (None: none yet)
         self.armed: bool | None = None
         self._closed = False
@@ -313,12 +314,12 @@ class CanServoNode:
                 nxt = self._next_status_s + 1.0 / cfg.status_rate_hz
                 self._next_status_s = nxt if nxt > now_s else now_s + 1.0 / cfg.status_rate_hz
             sign = 1.0 if cfg.starboard_positive else -1.0
-            # packed without pydronecan's codec (dronecan_wire.encode_status, byte for byte the
-            # same): building and encoding its message cost most of the command -> Status time
-            frames = wire.encode_status(cfg.node_id, self._tids.next("msg", wire.DTID_ACTUATOR_STATUS),
-                                        cfg.status_priority, cfg.actuator_id, sign * self.servo.angle_rad,
-                                        sign * self._speed_rad_s)
-            self._send_frames(frames, "tx_status")
+            # One Status object reused: building a pydronecan message costs more than
+            # encoding it (latency, docs/can.md section 8).
+            msg = self._status_msg
+            msg.position = sign * self.servo.angle_rad
+            msg.speed = sign * self._speed_rad_s
+            self._send(msg, cfg.status_priority, ("msg", wire.DTID_ACTUATOR_STATUS), "tx_status")
         if now_s >= self._next_node_status_s:
             nxt = self._next_node_status_s + 1.0
             self._next_node_status_s = nxt if nxt > now_s else now_s + 1.0
