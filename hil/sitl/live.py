@@ -115,6 +115,7 @@ def serve_sitl(scenario: Scenario, out_dir: str | Path, speed: float = 1.0, gcs_
     ports = live_ports(gcs_port)
     base = load_yaml(BASE_CONFIG)
     cfg = autopilot_config(scenario, ports.run, out, effective_controller(scenario, base), base)
+    cfg["nav"]["stale_after_s"] = base.get("nav", {}).get("stale_after_s", 1.0)   # the clock runs while held
     cfg["mavlink"]["links"] = [f"udpout:127.0.0.1:{ports.gcs_port}", f"udpin:127.0.0.1:{ports.gcs2_port}",
                                f"udpout:127.0.0.1:{ports.monitor_port}"]
     (out / "autopilot.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))

@@ -31,6 +31,7 @@ from hil.scenario import Scenario
 REPO = Path(__file__).resolve().parents[2]
 BASE_CONFIG = REPO / "configs" / "autopilot" / "sitl.yaml"
 NAV_SOURCE_SYSID = 250           # the simulator's sensor frames (docs/mavlink.md, position input)
+HELD_STALE_AFTER_S = 10.0        # nav.stale_after_s of a hil run: the set-up while held (below)
 _port_counter = itertools.count()
 
 
@@ -95,6 +96,10 @@ def autopilot_config(scenario: Scenario, ports: SitlPorts, out_dir: Path,
         source="mavlink", url=f"udpin:127.0.0.1:{ports.nav_port}", clock="sim",
         origin_lat_deg=scenario.origin.lat_deg, origin_lon_deg=scenario.origin.lon_deg,
         source_sysid=NAV_SOURCE_SYSID)
+    # the held simulator repeats its t = 0 instant, which refreshes no liveness: with the
+    # boat's 1 s, AUTO refused 'no position' when the set-up took longer on a loaded host;
+    # a dead simulator is caught by the orchestrator within 1 s all the same
+    cfg["nav"]["stale_after_s"] = max(float(cfg["nav"].get("stale_after_s", 1.0)), HELD_STALE_AFTER_S)
     cfg["can"] = {"interface": "udp_multicast", "channel": ports.can_group, "port": ports.can_port,
                   "hop_limit": 0} if hil_can is None else {"interface": "socketcan", "channel": hil_can}
     cfg["controller"] = controller

@@ -108,3 +108,14 @@ def test_lockstep_and_hardware_in_the_loop_configs():
     assert hil["can"] == {"interface": "socketcan", "channel": "can0"}
     from autopilot.config import config_from_mapping
     assert config_from_mapping(lock, "lock").can_servo.command_timing == "on_step"
+
+
+def test_a_held_start_does_not_go_stale_during_the_set_up():
+    from hil.scenario import load_scenario
+    from hil.sitl.setup import BASE_CONFIG, HELD_STALE_AFTER_S, allocate_ports, autopilot_config
+    from autopilot.configio import load_yaml
+    from pathlib import Path as _P
+    sc = load_scenario(_P(__file__).resolve().parents[3] / "configs/scenarios/paper_prediction.yaml")
+    base = load_yaml(BASE_CONFIG)
+    assert base["nav"]["stale_after_s"] < HELD_STALE_AFTER_S
+    assert autopilot_config(sc, allocate_ports(), _P("/tmp/x"), {}, base)["nav"]["stale_after_s"] == HELD_STALE_AFTER_S
