@@ -104,40 +104,107 @@ def predict_track_errors(p: PredictionInput, track: PlannedTrack, s0_m: float, s
     Returns:
         Signed cross-track errors of the n predicted points [m] (positive right of the track).
     """
+    return np.array(_predict_track(p, track, s0_m, steps, step_s, planned_rudder, drift_m))
+
+
+def predict_track_error_sum(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
+                            step_s: float, planned_rudder: bool, drift_m: float = 0.0) -> float:
+    """sum_j e(k+j) of `predict_track_errors` (what Eq. 11 needs), without building an array."""
+    return sum(_predict_track(p, track, s0_m, steps, step_s, planned_rudder, drift_m))
+
+
+def _predict_track(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
+                   step_s: float, planned_rudder: bool, drift_m: float) -> np.ndarray | list[float]:
+    if steps <= 0:
+        return []
+    errs = _predict_on_straight(p, track, s0_m, steps, step_s)
+    if errs is not None:
+        return errs
     speed, beta = p.speed_mps, p.sideslip_rad
-    hints = s0_m + speed * step_s * np.arange(1, steps + 1)
+    adv = speed * step_s
     inv_t = 1.0 / p.time_constant_s
     accel0 = p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2
+    m = _euler_matrices(1.0 - step_s * inv_t, steps, step_s)
     if planned_rudder:
-        kap, dkap = track.kappa_at(np.concatenate(([s0_m], hints[:-1])))
+        kap, dkap = track.kappa_at(s0_m + adv * m.j0)         # at s0 + U T1 j, j = 0 .. n-1
         # b0 * delta_ff = (U^2 kappa' + U kappa / T): the yaw acceleration the plan asks for
-        accel_ff = speed * speed * dkap + speed * kap * inv_t
-        accel = accel0 + (accel_ff - accel_ff[0])
-        betas = beta + drift_m * (kap[0] - kap)
+        accel_ff = (speed * speed) * dkap + (speed * inv_t) * kap
+        # psi_j = psi_0 + T1 sum_{i<j} r_i, r_j = q^j r_0 + T1 sum_{i<j} q^(j-1-i) a_i
+        psi = (m.psi_a @ (accel_ff - accel_ff[0])) + (p.heading_rad + m.psi_r0 * p.yaw_rate_rad_s
+                                                      + m.psi_a_sum * accel0)
+        chi = psi + (beta + drift_m * kap[0]) - drift_m * kap
     else:
-        accel = np.full(steps, accel0)
-        betas = np.full(steps, beta)
-    # explicit Euler, vectorised: r_{j+1} = q r_j + T1 a_j (q = 1 - T1/T), psi_{j+1} = psi_j + T1 r_j,
+        chi = (p.heading_rad + beta) + (m.psi_r0 * p.yaw_rate_rad_s + m.psi_a_sum * accel0)
     # position_{j+1} = position_j + T1 U (cos, sin)(psi_j + beta_j)
-    q = 1.0 - step_s * inv_t
-    powers = _powers(q, steps)
-    r = powers * p.yaw_rate_rad_s + step_s * (_lower(q, steps) @ accel)   # r_0 .. r_{n-1}
-    psi = p.heading_rad + step_s * np.concatenate(([0.0], np.cumsum(r[:-1])))
-    chi = psi + betas
-    ns = p.north_m + step_s * speed * np.cumsum(np.cos(chi))
-    es = p.east_m + step_s * speed * np.cumsum(np.sin(chi))
-    return track.project_many(ns, es, hints)
+    ns = np.add.accumulate(np.cos(chi)) * adv + p.north_m
+    es = np.add.accumulate(np.sin(chi)) * adv + p.east_m
+    return track.project_many(ns, es, s0_m + adv * m.j1)
+
+
+def _predict_on_straight(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
+                         step_s: float) -> list[float] | None:
+    """The errors where the whole prediction lies on one straight run of the track, else None.
+
+    There the curvature is 0 (the planned rudder and drift are the present ones, held) and
+    each point's Newton projection ends at the foot of its perpendicular, so its error is
+    the signed distance to the run's line: the same values up to float round-off, in scalar
+    arithmetic (for 40 points faster than numpy, whose per-call cost is then all its cost).
+    A point whose foot leaves the run sends the whole prediction to the general code.
+    """
+    adv = p.speed_mps * step_s
+    s_end = s0_m + adv * steps
+    run = track.straight_run(min(s0_m, s_end), max(s0_m, s_end))
+    if run is None:
+        return None
+    s_a, _, lo_ok, hi_ok, na, ea, c, sn, _ = run
+    q = 1.0 - step_s / p.time_constant_s
+    t_accel = step_s * (p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2)
+    beta = p.sideslip_rad
+    r = p.yaw_rate_rad_s
+    psi = p.heading_rad
+    dn = p.north_m - na
+    de = p.east_m - ea
+    cos, sin = math.cos, math.sin
+    errs = []
+    lo = hi = dn * c + de * sn              # along-track offsets of the points from s_a
+    for _ in range(steps):
+        chi = psi + beta
+        dn += adv * cos(chi)
+        de += adv * sin(chi)
+        psi += step_s * r
+        r = q * r + t_accel
+        errs.append(de * c - dn * sn)
+        along = dn * c + de * sn
+        if along < lo:
+            lo = along
+        elif along > hi:
+            hi = along
+    # every point's Newton path runs between its hint and its foot: both on the run
+    if not (lo_ok <= s_a + lo and s_a + hi <= hi_ok):
+        return None
+    return errs
+
+
+class _EulerMatrices:
+    """The explicit Euler recurrence of the design model as matrices (per q, n, T1).
+
+    j0 = 0 .. n-1, j1 = 1 .. n; psi_j - psi_0 = psi_r0[j] r_0 + (psi_a @ a)[j] for the
+    yaw accelerations a_i; psi_a_sum = psi_a's row sums (a held).
+    """
+
+    def __init__(self, q: float, steps: int, step_s: float) -> None:
+        j = np.arange(steps)
+        self.j0 = j.astype(float)
+        self.j1 = self.j0 + 1.0
+        powers = q ** self.j0                                       # r_j = q^j r_0 + ...
+        lower = np.where(j[None, :] < j[:, None],
+                         q ** np.maximum(j[:, None] - 1 - j[None, :], 0), 0.0) * step_s
+        strict = np.tril(np.ones((steps, steps)), -1) * step_s      # psi_j = psi_0 + T1 sum_{i<j} r_i
+        self.psi_r0 = strict @ powers
+        self.psi_a = strict @ lower
+        self.psi_a_sum = self.psi_a.sum(axis=1)
 
 
 @lru_cache(maxsize=8)
-def _powers(q: float, steps: int) -> np.ndarray:
-    """q^j for j = 0 .. steps - 1."""
-    return q ** np.arange(steps)
-
-
-@lru_cache(maxsize=8)
-def _lower(q: float, steps: int) -> np.ndarray:
-    """M[j, i] = q^(j - 1 - i) for i < j (0 elsewhere): r_j = q^j r_0 + T1 sum_i M[j, i] a_i."""
-    j = np.arange(steps)[:, None]
-    i = np.arange(steps)[None, :]
-    return np.where(i < j, q ** np.maximum(j - 1 - i, 0), 0.0)
+def _euler_matrices(q: float, steps: int, step_s: float) -> _EulerMatrices:
+    return _EulerMatrices(q, steps, step_s)

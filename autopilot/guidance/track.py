@@ -92,8 +92,78 @@ class PlannedTrack:
         self._len2 = np.maximum(self._dn ** 2 + self._de ** 2, 1e-12)
         self._len = np.sqrt(self._len2)
         self._ds = np.maximum(np.diff(s), 1e-12)
-        self._nodes = np.column_stack((north, east, theta, kappa))
-        self._dnodes = np.diff(self._nodes, axis=0)
+        self._dth = np.diff(theta)
+        self._dka = np.diff(kappa)
+        # the same per segment as Python lists (scalar reads in locate without numpy scalars)
+        self._l_north, self._l_east = north.tolist(), east.tolist()
+        self._l_theta, self._l_kappa, self._l_dkappa = theta.tolist(), kappa.tolist(), dkappa.tolist()
+        self._l_dn, self._l_de, self._l_len = self._dn.tolist(), self._de.tolist(), self._len.tolist()
+        self._s_list = s.tolist()           # scalar access without numpy scalars (hot path)
+        self._l_ds, self._l_dth, self._l_dka = self._ds.tolist(), self._dth.tolist(), self._dka.tolist()
+        self._find_straights()
+
+    def _find_straights(self) -> None:
+        """The straight runs of the track: consecutive segments of one line.
+
+        A segment is straight when curvature and its rate are 0 at both nodes and theta is
+        the same; a run of them (with every node on the run's line within 1 um) is a line,
+        where the nearest point of a position is the foot of its perpendicular: `locate` and
+        the prediction then use that closed form (equal to the general search up to float
+        round-off) instead of searching the nodes.
+        """
+        th, kap, dk = self.theta, self.kappa, self.dkappa
+        nseg = len(self.s) - 1
+        straight = ((kap[:-1] == 0.0) & (kap[1:] == 0.0) & (dk[:-1] == 0.0) & (dk[1:] == 0.0)
+                    & (th[:-1] == th[1:]))
+        self._seg_run = [-1] * max(nseg, 0)
+        # (first segment, last segment, s at its start, s at its end, lowest and highest s
+        #  that stay on it (-inf / inf at the track's ends, where s is clamped), anchor north,
+        #  east, cos theta, sin theta, theta wrapped)
+        self._runs: list[tuple[int, int, float, float, float, float, float, float, float, float,
+                               float]] = []
+        flags = straight.tolist()
+        k = 0
+        while k < nseg:
+            if not flags[k]:
+                k += 1
+                continue
+            first = k
+            while k + 1 < nseg and flags[k + 1] and th[k + 1] == th[first]:
+                k += 1
+            last = k
+            k += 1
+            na, ea, t0 = float(self.north[first]), float(self.east[first]), float(th[first])
+            c, sn = math.cos(t0), math.sin(t0)
+            dn = self.north[first:last + 2] - na
+            de = self.east[first:last + 2] - ea
+            along = self.s[first:last + 2] - self.s[first]
+            if (np.abs(de * c - dn * sn).max() > 1e-6
+                    or np.abs(dn * c + de * sn - along).max() > 1e-6):
+                continue                    # not one line after all: the general search
+            s_lo, s_hi = float(self.s[first]), float(self.s[last + 1])
+            run = (first, last, s_lo, s_hi, -math.inf if first == 0 else s_lo,
+                   math.inf if last == nseg - 1 else s_hi, na, ea, c, sn, wrap_pi(t0))
+            for j in range(first, last + 1):
+                self._seg_run[j] = len(self._runs)
+            self._runs.append(run)
+
+    def straight_run(self, s_lo_m: float, s_hi_m: float) -> tuple[float, ...] | None:
+        """The straight run holding [s_lo, s_hi] (clamped to the track), else None.
+
+        Returns:
+            (s where the run starts, where it ends, lowest and highest s that stay on it
+            (infinite at the track's ends), anchor north, east, cos theta, sin theta, theta)
+            of the run.
+        """
+        if not self._runs:
+            return None
+        run = self._seg_run[self._index(s_lo_m)]
+        if run < 0:
+            return None
+        r = self._runs[run]
+        if min(max(s_hi_m, 0.0), self.length_m) > r[3]:
+            return None
+        return r[2:]
 
     @property
     def length_m(self) -> float:
@@ -118,7 +188,7 @@ class PlannedTrack:
 
     def kappa_at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(kappa, dkappa) at many arc lengths (clamped), linearly interpolated."""
-        s_m = np.clip(s_m, 0.0, self.length_m)
+        s_m = np.minimum(np.maximum(s_m, 0.0), self.length_m)
         return np.interp(s_m, self.s, self.kappa), np.interp(s_m, self.s, self.dkappa)
 
     def locate(self, north_m: float, east_m: float, s_hint_m: float, back_m: float = 150.0,
@@ -131,6 +201,18 @@ class PlannedTrack:
         """
         lo = s_hint_m - back_m
         hi = s_hint_m + ahead_m
+        if self._runs:
+            # the whole window on one line: the nearest point is the foot of the perpendicular
+            # when it lies inside the window (the argmin of the search below, up to round-off)
+            i0 = self._index(lo)
+            i1 = min(self._index(hi) + 1, len(self._seg_run))
+            run = self._seg_run[i0]
+            if run >= 0 and self._runs[run][1] >= i1 - 1:
+                _, _, s_a, _, _, _, na, ea, c, sn, th = self._runs[run]
+                dn, de = north_m - na, east_m - ea
+                s_foot = s_a + (dn * c + de * sn)
+                if self._s_list[i0] + 1e-6 < s_foot < self._s_list[i1] - 1e-6:
+                    return TrackPoint(s_foot, de * c - dn * sn, th, 0.0, 0.0)
         for _ in range(20):
             i0 = self._index(lo)
             i1 = min(self._index(hi) + 1, len(self._dn))
@@ -147,21 +229,21 @@ class PlannedTrack:
     def _nearest_in(self, n: float, e: float, i0: int, i1: int) -> tuple[int, float, float]:
         an, ae = self.north[i0:i1], self.east[i0:i1]
         dn, de = self._dn[i0:i1], self._de[i0:i1]
-        t = np.clip(((n - an) * dn + (e - ae) * de) / self._len2[i0:i1], 0.0, 1.0)
+        t = np.minimum(np.maximum(((n - an) * dn + (e - ae) * de) / self._len2[i0:i1], 0.0), 1.0)
         rn, re = n - an - t * dn, e - ae - t * de
         d2 = rn * rn + re * re
-        j = int(np.argmin(d2))
+        j = int(d2.argmin())
         return i0 + j, float(t[j]), float(d2[j])
 
     def _point(self, n: float, e: float, k: int, t: float, d2: float) -> TrackPoint:
-        cross = (-(n - self.north[k]) * self._de[k] + (e - self.east[k]) * self._dn[k]) / self._len[k]
+        cross = (-(n - self._l_north[k]) * self._l_de[k] + (e - self._l_east[k]) * self._l_dn[k]) \
+            / self._l_len[k]
         dist = math.sqrt(d2)
         signed = math.copysign(dist, cross) if dist > 0.0 else 0.0
-        th = self.theta[k] + t * (self.theta[k + 1] - self.theta[k])
-        kap = self.kappa[k] + t * (self.kappa[k + 1] - self.kappa[k])
-        dk = self.dkappa[k] + t * (self.dkappa[k + 1] - self.dkappa[k])
-        return TrackPoint(float(self.s[k] + t * self._len[k]), signed, wrap_pi(float(th)),
-                          float(kap), float(dk))
+        th, kap, dk = self._l_theta, self._l_kappa, self._l_dkappa
+        return TrackPoint(self._s_list[k] + t * self._l_len[k], signed,
+                          wrap_pi(th[k] + t * (th[k + 1] - th[k])),
+                          kap[k] + t * (kap[k + 1] - kap[k]), dk[k] + t * (dk[k + 1] - dk[k]))
 
     def locate_many(self, north_m: np.ndarray, east_m: np.ndarray, s_hint_m: np.ndarray,
                     half_window_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -214,20 +296,89 @@ class PlannedTrack:
         s = np.minimum(np.maximum(np.asarray(s_hint_m, dtype=float), 0.0), length)
         last = len(self.s) - 2
         inv_ds = 1.0 / self.ds_m
+        # 1-D takes and elementwise arithmetic only: for tens of points numpy's per-call cost
+        # is all there is, and 2-D gathers and broadcasts cost several times a 1-D op
+        s_nodes, ds, north, east, theta = self.s, self._ds, self.north, self.east, self.theta
         for it in range(iterations + 1):
             k = np.minimum((s * inv_ds).astype(np.intp), last)
-            t = (s - self.s[k]) / self._ds[k]
-            v = self._nodes[k] + t[:, None] * self._dnodes[k]     # north, east, theta, kappa
-            dn = north_m - v[:, 0]
-            de = east_m - v[:, 1]
-            c, sn = np.cos(v[:, 2]), np.sin(v[:, 2])
+            t = (s - s_nodes.take(k)) / ds.take(k)
+            dn = north_m - (north.take(k) + t * self._dn.take(k))
+            de = east_m - (east.take(k) + t * self._de.take(k))
+            th = theta.take(k) + t * self._dth.take(k)
+            c, sn = np.cos(th), np.sin(th)
             cross = de * c - dn * sn
             if it == iterations:
                 break
-            scale = np.minimum(np.maximum(1.0 - v[:, 3] * cross, 0.3), 3.0)
+            kap = self.kappa.take(k) + t * self._dka.take(k)
+            scale = np.minimum(np.maximum(1.0 - kap * cross, 0.3), 3.0)
             step = np.minimum(np.maximum((dn * c + de * sn) / scale, -400.0), 400.0)
             s = np.minimum(np.maximum(s + step, 0.0), length)
         return cross
+
+    def project_list(self, north_m: list[float], east_m: list[float], s_hint_m: list[float],
+                     iterations: int = 2) -> list[float]:
+        """`project_many` in scalar arithmetic, for a few tens of points (the prediction).
+
+        The same Newton steps and clamps, element by element (numpy's per-call cost is most
+        of project_many's time at this size); a point whose hint and foot lie on one straight
+        run gets its signed distance to the run's line directly (where the Newton steps end,
+        up to float round-off).
+
+        Returns:
+            Signed cross-track errors [m], positive right of the track.
+        """
+        out: list[float] = []
+        if not north_m:
+            return out
+        length = self.length_m
+        inv_ds = 1.0 / self.ds_m
+        last = len(self._s_list) - 2
+        seg_run, runs = self._seg_run, self._runs
+        S, DS, N, E, TH, KA = (self._s_list, self._l_ds, self._l_north, self._l_east, self._l_theta,
+                               self._l_kappa)
+        DN, DE, DTH, DKA = self._l_dn, self._l_de, self._l_dth, self._l_dka
+        cos, sin, isfinite = math.cos, math.sin, math.isfinite
+        for pn, pe, s in zip(north_m, east_m, s_hint_m):
+            s = 0.0 if s < 0.0 else (length if s > length else s)
+            if not (s == s and isfinite(pn) and isfinite(pe)):
+                out.append(math.nan)
+                continue
+            k = int(s * inv_ds)
+            if k > last:
+                k = last
+            run = seg_run[k] if runs else -1
+            if run >= 0:
+                _, _, s_a, _, lo_ok, hi_ok, na, ea, c, sn, _ = runs[run]
+                dn, de = pn - na, pe - ea
+                foot = s_a + (dn * c + de * sn)
+                if lo_ok <= foot <= hi_ok and lo_ok <= s <= hi_ok:
+                    out.append(de * c - dn * sn)
+                    continue
+            it = 0
+            while True:
+                t = (s - S[k]) / DS[k]
+                dn = pn - (N[k] + t * DN[k])
+                de = pe - (E[k] + t * DE[k])
+                th = TH[k] + t * DTH[k]
+                c, sn = cos(th), sin(th)
+                cross = de * c - dn * sn
+                if it == iterations:
+                    break
+                it += 1
+                scale = 1.0 - (KA[k] + t * DKA[k]) * cross
+                scale = 0.3 if scale < 0.3 else (3.0 if scale > 3.0 else scale)
+                step = (dn * c + de * sn) / scale
+                step = -400.0 if step < -400.0 else (400.0 if step > 400.0 else step)
+                s += step
+                s = 0.0 if s < 0.0 else (length if s > length else s)
+                if s != s:
+                    cross = math.nan
+                    break
+                k = int(s * inv_ds)
+                if k > last:
+                    k = last
+            out.append(cross)
+        return out
 
     def turn_at(self, s_m: float) -> TurnInfo | None:
         """The turn whose curved part contains s_m, if any."""

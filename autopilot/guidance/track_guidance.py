@@ -15,7 +15,7 @@ from dataclasses import replace
 from autopilot.guidance.backstepping import BacksteppingGuidance, GuidanceOutput
 from autopilot.guidance.ilos import IlosGuidance
 from autopilot.guidance.params import GuidanceParams
-from autopilot.guidance.prediction import PredictionInput, predict_track_errors
+from autopilot.guidance.prediction import PredictionInput, predict_track_error_sum
 from autopilot.guidance.track import PlannedTrack, TrackPoint
 from autopilot.units import wrap_pi
 
@@ -55,11 +55,10 @@ class TrackBackstepping(BacksteppingGuidance):
             beta = beta_turn + self.filtered_sideslip(state.sideslip_rad - beta_turn, dt)
         y_big = p.weight_present * point.cross_m
         if p.prediction_steps > 0:
-            errs = predict_track_errors(replace(state, sideslip_rad=beta), track, point.s_m,
-                                        p.prediction_steps, p.prediction_step_s,
-                                        p.prediction_rudder == "planned",
-                                        p.turn_drift_m if p.use_sideslip else 0.0)
-            y_big += p.weight_future * float(errs.sum())
+            y_big += p.weight_future * predict_track_error_sum(
+                replace(state, sideslip_rad=beta), track, point.s_m, p.prediction_steps,
+                p.prediction_step_s, p.prediction_rudder == "planned",
+                p.turn_drift_m if p.use_sideslip else 0.0)
         psi_d = wrap_pi(point.theta_rad - p.amplitude_rad * math.tanh(p.gain_per_m * y_big) - beta)
         rate, accel = turn_feedforward(point, state.speed_mps, p.turn_drift_m if p.use_sideslip else 0.0)
         return GuidanceOutput(psi_d, point.cross_m, point.theta_rad, beta, y_big, rate, accel)
