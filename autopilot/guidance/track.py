@@ -99,7 +99,6 @@ class PlannedTrack:
         self._l_theta, self._l_kappa, self._l_dkappa = theta.tolist(), kappa.tolist(), dkappa.tolist()
         self._l_dn, self._l_de, self._l_len = self._dn.tolist(), self._de.tolist(), self._len.tolist()
         self._s_list = s.tolist()           # scalar access without numpy scalars (hot path)
-        self._l_ds, self._l_dth, self._l_dka = self._ds.tolist(), self._dth.tolist(), self._dka.tolist()
         self._find_straights()
 
     def _find_straights(self) -> None:
@@ -314,71 +313,6 @@ class PlannedTrack:
             step = np.minimum(np.maximum((dn * c + de * sn) / scale, -400.0), 400.0)
             s = np.minimum(np.maximum(s + step, 0.0), length)
         return cross
-
-    def project_list(self, north_m: list[float], east_m: list[float], s_hint_m: list[float],
-                     iterations: int = 2) -> list[float]:
-        """`project_many` in scalar arithmetic, for a few tens of points (the prediction).
-
-        The same Newton steps and clamps, element by element (numpy's per-call cost is most
-        of project_many's time at this size); a point whose hint and foot lie on one straight
-        run gets its signed distance to the run's line directly (where the Newton steps end,
-        up to float round-off).
-
-        Returns:
-            Signed cross-track errors [m], positive right of the track.
-        """
-        out: list[float] = []
-        if not north_m:
-            return out
-        length = self.length_m
-        inv_ds = 1.0 / self.ds_m
-        last = len(self._s_list) - 2
-        seg_run, runs = self._seg_run, self._runs
-        S, DS, N, E, TH, KA = (self._s_list, self._l_ds, self._l_north, self._l_east, self._l_theta,
-                               self._l_kappa)
-        DN, DE, DTH, DKA = self._l_dn, self._l_de, self._l_dth, self._l_dka
-        cos, sin, isfinite = math.cos, math.sin, math.isfinite
-        for pn, pe, s in zip(north_m, east_m, s_hint_m):
-            s = 0.0 if s < 0.0 else (length if s > length else s)
-            if not (s == s and isfinite(pn) and isfinite(pe)):
-                out.append(math.nan)
-                continue
-            k = int(s * inv_ds)
-            if k > last:
-                k = last
-            run = seg_run[k] if runs else -1
-            if run >= 0:
-                _, _, s_a, _, lo_ok, hi_ok, na, ea, c, sn, _ = runs[run]
-                dn, de = pn - na, pe - ea
-                foot = s_a + (dn * c + de * sn)
-                if lo_ok <= foot <= hi_ok and lo_ok <= s <= hi_ok:
-                    out.append(de * c - dn * sn)
-                    continue
-            it = 0
-            while True:
-                t = (s - S[k]) / DS[k]
-                dn = pn - (N[k] + t * DN[k])
-                de = pe - (E[k] + t * DE[k])
-                th = TH[k] + t * DTH[k]
-                c, sn = cos(th), sin(th)
-                cross = de * c - dn * sn
-                if it == iterations:
-                    break
-                it += 1
-                scale = 1.0 - (KA[k] + t * DKA[k]) * cross
-                scale = 0.3 if scale < 0.3 else (3.0 if scale > 3.0 else scale)
-                step = (dn * c + de * sn) / scale
-                step = -400.0 if step < -400.0 else (400.0 if step > 400.0 else step)
-                s += step
-                s = 0.0 if s < 0.0 else (length if s > length else s)
-                if s != s:
-                    cross = math.nan
-                    break
-                k = int(s * inv_ds)
-                if k > last:
-                    k = last
-            out.append(cross)
-        return out
 
     def turn_at(self, s_m: float) -> TurnInfo | None:
         """The turn whose curved part contains s_m, if any."""

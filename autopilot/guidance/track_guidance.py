@@ -10,7 +10,6 @@ Both hand the heading controller the turn's feed-forward: the desired yaw rate
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 from autopilot.guidance.backstepping import BacksteppingGuidance, GuidanceOutput
 from autopilot.guidance.ilos import IlosGuidance
@@ -55,8 +54,12 @@ class TrackBackstepping(BacksteppingGuidance):
             beta = beta_turn + self.filtered_sideslip(state.sideslip_rad - beta_turn, dt)
         y_big = p.weight_present * point.cross_m
         if p.prediction_steps > 0:
+            st = state
+            pred = PredictionInput(st.north_m, st.east_m, st.heading_rad, st.yaw_rate_rad_s,
+                                   st.speed_mps, beta, st.rudder_rad, st.f_hat_rad_s2,
+                                   st.b0_per_s2, st.time_constant_s)   # (replace() costs 3x)
             y_big += p.weight_future * predict_track_error_sum(
-                replace(state, sideslip_rad=beta), track, point.s_m, p.prediction_steps,
+                pred, track, point.s_m, p.prediction_steps,
                 p.prediction_step_s, p.prediction_rudder == "planned",
                 p.turn_drift_m if p.use_sideslip else 0.0)
         psi_d = wrap_pi(point.theta_rad - p.amplitude_rad * math.tanh(p.gain_per_m * y_big) - beta)
