@@ -158,6 +158,14 @@ def test_restart_mid_mission_resumes_same_item(tmp_path):
         # AUTO needs a position: the restarted process has its first fix only after the
         # feeder's next samples arrive (it refused AUTO when asked within 0.3 s, 2 of 8 runs)
         assert client.recv("GLOBAL_POSITION_INT", 10.0) is not None, "no position after the restart"
+        # and the feeder's monitor link known to the new process (its udpin learns the address
+        # from the monitor's 1 Hz heartbeat): else MISSION_ITEM_REACHED of item 3, reached at
+        # the first step (the boat coasted onto it while the vehicle restarted), goes nowhere
+        restarted = time.monotonic()
+        end = time.monotonic() + 5
+        while time.monotonic() < end and feeder.last_heartbeat < restarted:
+            time.sleep(0.05)
+        assert feeder.last_heartbeat >= restarted, "the restarted vehicle never reached the monitor link"
         ack = client.command(176, 1, 10)
         assert ack is not None and ack.result == 0, list(client.texts)
         assert client.command(400, 1).result == 0
