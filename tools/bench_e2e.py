@@ -175,6 +175,10 @@ def bench_e2e_latency(samples: int = 400, period_s: float = 0.01, warmup: int = 
             gcs.wait_heartbeat(30.0)
             items = mission_items(scenario, frame, cfg.guidance.acceptance_radius_m)
             gcs.upload_mission(items)
+            # arm only once the vehicle has a position (refused 'Arm: no position' when the
+            # bench ran right after the CAN benchmark: the first samples were not read yet)
+            if gcs.recv("GLOBAL_POSITION_INT", 15.0) is None:
+                raise RuntimeError("bench_e2e: the vehicle reports no position")
             gcs.arm()                                   # in HOLD, then AUTO (as hil/sitl/run.py)
             gcs.set_mode("AUTO")
             gcs.execute(M.MAV_CMD_MISSION_START, 0, 0)
