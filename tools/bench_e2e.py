@@ -52,6 +52,7 @@ from autopilot.mavlink_wire import dialect as M  # noqa: E402
 from autopilot.types import NavState  # noqa: E402
 from hil.gcs import GroundStation  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
+from hil.sitl.processes import process_cpu_s  # noqa: E402
 from hil.sitl.setup import BASE_CONFIG, allocate_ports, autopilot_config, effective_controller, mission_items  # noqa: E402
 from sim_bridge.can_servo_node import CanServoNode, CanServoNodeConfig  # noqa: E402
 from sim_bridge.sitl import NavOutput  # noqa: E402
@@ -70,12 +71,6 @@ def _command_timing() -> str | None:
     arrive after the next sample, and count as unmatched)."""
     names = {f.name for f in dataclasses.fields(CanServoConfig)}
     return "on_step" if "command_timing" in names else None
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU time [s] of a process (Linux /proc; 10 ms ticks)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _pct(sorted_ms: list[float], q: float) -> float:
@@ -184,10 +179,10 @@ def bench_e2e_latency(samples: int = 400, period_s: float = 0.01, warmup: int = 
             gcs.execute(M.MAV_CMD_MISSION_START, 0, 0)
             halt.set()
             feeder.join(2.0)
-            cpu0 = _cpu_s(proc.pid)
+            cpu0 = process_cpu_s(proc.pid)
             out = _measure(sim, gcs, ship, clock_k[0], frame, scenario, samples, period_s, warmup, trace)
             # the autopilot's CPU time per sample: what the code costs, whatever the load
-            out["e2e_autopilot_cpu_ms_per_sample"] = round((_cpu_s(proc.pid) - cpu0) * 1000.0 / (samples + warmup), 3)
+            out["e2e_autopilot_cpu_ms_per_sample"] = round((process_cpu_s(proc.pid) - cpu0) * 1000.0 / (samples + warmup), 3)
             return out
         finally:
             halt.set()

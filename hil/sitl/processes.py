@@ -14,6 +14,16 @@ from hil.sitl.setup import REPO
 log = logging.getLogger(__name__)
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU time of a process so far [s] (Linux /proc, 10 ms ticks).
+
+    Raises:
+        OSError, ValueError, IndexError: no such process, or no /proc here.
+    """
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 class ManagedProcess:
     """One child process with its log file; stop() is SIGINT, wait, SIGTERM, kill."""
 
@@ -84,8 +94,7 @@ class ManagedProcess:
             return None
         assert self.proc is not None
         try:
-            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            return process_cpu_s(self.proc.pid)
         except (OSError, ValueError, IndexError):
             return None
 
