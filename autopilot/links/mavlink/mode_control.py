@@ -17,7 +17,6 @@ from autopilot.modes.auto import upload_warnings
 from autopilot.modes.base import GUIDED, SEV_ERROR, SEV_INFO, SEV_WARNING
 from autopilot.modes.manager import ModeManager
 from autopilot.types import NavState
-from autopilot.units import clamp
 
 MANUAL_AXIS_MAX = 1000            # MANUAL_CONTROL axes: -1000..1000
 RC_NEUTRAL_US, RC_HALF_RANGE_US = 1500, 500
@@ -121,9 +120,9 @@ class ModeControl:
         pwm = msg.chan1_raw
         if pwm in (0, 65535) or not RC_VALID_US[0] <= pwm <= RC_VALID_US[1]:
             return
-        # pulses beyond 1000/2000 us (a transmitter with extended travel) are full deflection:
-        # 800-2200 us read as -1.4..+1.4 before (found by tools/fuzz.py's 1,000,000-case run)
-        self.manager.manual_input(clamp((pwm - RC_NEUTRAL_US) / RC_HALF_RANGE_US, -1.0, 1.0), self._control_now_s())
+        # 800-2200 us reads as -1.4..+1.4: ModeManager.manual_input bounds it to +-1, so pulses
+        # beyond 1000/2000 us (extended travel) are full deflection (found by tools/fuzz.py)
+        self.manager.manual_input((pwm - RC_NEUTRAL_US) / RC_HALF_RANGE_US, self._control_now_s())
 
     def on_position_target(self, link: Link, msg: Any) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT: a new go-to point, only while in GUIDED."""
