@@ -208,15 +208,23 @@ class Environment:
 
     def loads(self, t_s: float, state: ShipState, params: VesselParams) -> ExternalLoads:
         """Loads about midship and current at t_s for the given state (held over a step)."""
+        return self.loads_of(t_s, state.u_mps, state.v_mps, state.psi_rad, params)
+
+    def loads_of(self, t_s: float, u_mps: float, v_mps: float, psi_rad: float,
+                 params: VesselParams) -> ExternalLoads:
+        """`loads` from the state's numbers: water-relative u, v [m/s] and heading [rad].
+
+        The simulator's per-step call (no ShipState built for it); the same arithmetic.
+        """
         cn, ce = self.current_ne(t_s)
-        psi = state.psi_rad
+        psi = psi_rad
         c, s = math.cos(psi), math.sin(psi)
         x = y = n = 0.0
         w = self.cfg.wind
         if w.enabled:
             # ground velocity in body axes = water-relative + current
-            ug = state.u_mps + cn * c + ce * s
-            vg = state.v_mps - cn * s + ce * c
+            ug = u_mps + cn * c + ce * s
+            vg = v_mps - cn * s + ce * c
             va, gam = relative_wind(w.speed_mps + self.gust_mps, w.direction_from.at(t_s), psi, ug, vg)
             wx, wy, wn = wind_loads(va, gam, params)
             x, y, n = x + wx, y + wy, n + wn

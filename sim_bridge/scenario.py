@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -118,6 +119,19 @@ def load_sim_scenario(path: str | Path, sets: list[tuple[str, Any]] | None = Non
 
 # -- sensors and the simulated ship ---------------------------------------------------------
 
+@lru_cache(maxsize=16)
+def _noise_scales(noise: SensorNoise) -> np.ndarray | None:
+    """Standard deviations of the sensors with noise, in the order `sense` draws them
+    (north, east, heading, yaw rate, SOG, COG; position counts twice); None: no noise."""
+    sds = [sd for sd, on in ((noise.position_m, noise.position_m > 0.0),
+                             (noise.position_m, noise.position_m > 0.0),
+                             (noise.heading_deg, noise.heading_deg > 0.0),
+                             (noise.yaw_rate_deg_s, noise.yaw_rate_deg_s > 0.0),
+                             (noise.sog_mps, noise.sog_mps > 0.0),
+                             (noise.cog_deg, noise.cog_deg > 0.0)) if on]
+    return np.array(sds, dtype=float) if sds else None
+
+
 def sense(sim: VesselSimulator, stamp_s: float, noise: SensorNoise,
           rng: np.random.Generator) -> NavState:
     """Simulated sensors: position, heading, yaw rate, SOG/COG with seeded noise.
@@ -131,22 +145,25 @@ def sense(sim: VesselSimulator, stamp_s: float, noise: SensorNoise,
     Returns:
         The measured state (local frame; u/v not measured).
     """
-    s = sim.state
-    n_m, e_m = s.north_m, s.east_m
-    psi = s.psi_rad
-    r = s.r_rad_s
-    sog, cog = sim.sog_mps, sim.cog_rad
-    if noise.position_m > 0.0:
-        n_m += rng.normal(0.0, noise.position_m)
-        e_m += rng.normal(0.0, noise.position_m)
-    if noise.heading_deg > 0.0:
-        psi += math.radians(rng.normal(0.0, noise.heading_deg))
-    if noise.yaw_rate_deg_s > 0.0:
-        r += math.radians(rng.normal(0.0, noise.yaw_rate_deg_s))
-    if noise.sog_mps > 0.0:
-        sog = abs(sog + rng.normal(0.0, noise.sog_mps))
-    if noise.cog_deg > 0.0:
-        cog += math.radians(rng.normal(0.0, noise.cog_deg))
+    _, _, r, n_m, e_m, psi = sim.state_values
+    vn, ve = sim.ground_velocity_ne()
+    sog, cog = math.hypot(vn, ve), math.atan2(ve, vn)
+    scales = _noise_scales(noise)
+    if scales is not None:
+        # one draw for all sensors: standard normals in the order below, scaled; the same
+        # numbers as one rng.normal(0, sd) per sensor (tests/sim_bridge/test_scenario_sense.py)
+        z = iter((rng.standard_normal(len(scales)) * scales).tolist())
+        if noise.position_m > 0.0:
+            n_m += next(z)
+            e_m += next(z)
+        if noise.heading_deg > 0.0:
+            psi += math.radians(next(z))
+        if noise.yaw_rate_deg_s > 0.0:
+            r += math.radians(next(z))
+        if noise.sog_mps > 0.0:
+            sog = abs(sog + next(z))
+        if noise.cog_deg > 0.0:
+            cog += math.radians(next(z))
     return NavState(stamp_s, n_m, e_m, wrap_pi(psi), sog, wrap_pi(cog), yaw_rate_rad_s=r)
 
 

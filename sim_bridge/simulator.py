@@ -64,6 +64,12 @@ class VesselSimulator:
         return self._state
 
     @property
+    def state_values(self) -> tuple[float, float, float, float, float, float]:
+        """The state as (u, v, r, north, east, psi), the ShipState fields' order, without
+        building a ShipState (the lockstep loop and the sensors read it every sample)."""
+        return self._x
+
+    @property
     def rudder_angle_rad(self) -> float:
         """Servo's actual angle [rad] (what the plant sees)."""
         return self.servo.angle_rad
@@ -80,6 +86,10 @@ class VesselSimulator:
         paper's true disturbance f = r_dot + r/T - (K/T) delta.
         """
         return self._yaw_accel
+
+    def ground_velocity_ne(self) -> tuple[float, float]:
+        """Velocity over ground (north, east) [m/s]: water-relative velocity plus current."""
+        return self._ground_velocity()
 
     def _ground_velocity(self) -> tuple[float, float]:
         u, v, _, _, _, psi = self._x
@@ -108,13 +118,21 @@ class VesselSimulator:
         Returns:
             The new state.
         """
+        self.advance(rudder_command_rad)
+        return self.state
+
+    def advance(self, rudder_command_rad: float) -> None:
+        """`step` without building the new ShipState (read `state` or `state_values` after)."""
         dt = self.dt_s
         self.servo.command(rudder_command_rad)
         d0, rate = self.servo.ramp(dt)
         x = self._x
         if self.env is not None:
             self.env.advance(self._t_s, dt)
-            ld = self.env.loads(self._t_s, self.state, self.params)
+            loads_of = getattr(self.env, "loads_of", None)
+            # Environment.loads_of: the same loads from the state's numbers (no ShipState)
+            ld = (loads_of(self._t_s, x[0], x[1], x[5], self.params) if loads_of is not None
+                  else self.env.loads(self._t_s, self.state, self.params))
             self._loads = ld
         else:
             ld = CALM
@@ -125,4 +143,3 @@ class VesselSimulator:
         self._state = None
         self._steps += 1
         self._t_s = self._steps * dt
-        return self.state
