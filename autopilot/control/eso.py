@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 from autopilot.configio import ConfigError
+from autopilot.guidance.frozen import fast_init
 from autopilot.units import clamp, wrap_pi
 
 
@@ -67,6 +68,7 @@ def physical_envelope(gains: EsoGains, rudder_max_rad: float, factor: float = EN
     return EsoEnvelope(r_max, f_max, rudder_max_rad)
 
 
+@fast_init
 @dataclass(frozen=True)
 class EsoEstimate:
     heading_rad: float

@@ -9,10 +9,12 @@ from dataclasses import dataclass
 from autopilot.control.eso import (EsoEnvelope, EsoGains, HeadingObserver, auto_linear_zone, check_observer,
                                    physical_envelope)
 from autopilot.control.params import HeadingParams
+from autopilot.guidance.frozen import fast_init
 from autopilot.types import ServoLimits
 from autopilot.units import clamp, rate_limited_step, wrap_pi
 
 
+@fast_init
 @dataclass(frozen=True)
 class HeadingOutput:
     rudder_cmd_rad: float

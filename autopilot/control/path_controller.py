@@ -14,6 +14,7 @@ from autopilot.control.heading import AdrcHeadingController, HeadingOutput, PidH
 from autopilot.control.params import HeadingParams
 from autopilot.control.presets import PRESETS
 from autopilot.guidance.backstepping import BacksteppingGuidance, GuidanceOutput
+from autopilot.guidance.frozen import fast_init
 from autopilot.guidance.ilos import IlosGuidance
 from autopilot.guidance.params import GuidanceParams
 from autopilot.guidance.path import Path, passed_waypoint
@@ -75,6 +76,7 @@ def acceptance_radii_m(cfg: ControllerConfig, waypoints: Sequence[Waypoint]) -> 
     return _path(cfg, waypoints).radii_m
 
 
+@fast_init
 @dataclass(frozen=True)
 class ControlOutput:
     rudder_cmd_rad: float

@@ -8,12 +8,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from autopilot.guidance.frozen import fast_init
 from autopilot.guidance.params import GuidanceParams
 from autopilot.guidance.path import Path
 from autopilot.guidance.prediction import PredictionInput, predict_errors
 from autopilot.units import wrap_pi
 
 
+@fast_init
 @dataclass(frozen=True)
 class GuidanceOutput:
     psi_d_rad: float            # virtual (desired) heading

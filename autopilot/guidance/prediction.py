@@ -15,10 +15,12 @@ from functools import lru_cache
 
 import numpy as np
 
+from autopilot.guidance.frozen import fast_init
 from autopilot.guidance.path import Path, SwitchRule, passed_waypoint
 from autopilot.guidance.track import PlannedTrack
 
 
+@fast_init
 @dataclass(frozen=True)
 class PredictionInput:
     """Present state for the predictor (local frame; see autopilot.types)."""

@@ -17,9 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.guidance.frozen import fast_init
 from autopilot.units import wrap_pi
 
 
+@fast_init
 @dataclass(frozen=True)
 class TrackPoint:
     """The nearest point of the track to a position."""
