@@ -183,6 +183,7 @@ class Environment:
         self.cfg = cfg
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.gust_mps = 0.0
+        self._const_cache: tuple | None = None      # loads_of's constants (see _constants)
 
     def advance(self, t_s: float, dt: float) -> None:
         """Advance the random gust state by dt (exact discretisation of Gauss-Markov)."""
@@ -214,22 +215,76 @@ class Environment:
                  params: VesselParams) -> ExternalLoads:
         """`loads` from the state's numbers: water-relative u, v [m/s] and heading [rad].
 
-        The simulator's per-step call (no ShipState built for it); the same arithmetic.
+        The simulator's per-step call: relative_wind, wind_loads (with
+        blendermann_coefficients) and wave_drift_loads inlined, their constant factors
+        computed once per (configuration, vessel) (`_constants`); every product is the
+        functions' own, in their order, so the loads are the same numbers
+        (tests/sim_bridge/test_environment.py).
         """
-        cn, ce = self.current_ne(t_s)
+        k = self._constants(params)
+        cur_on, cur_speed, cur_dir, wind_on, wind_speed, wind_from, bow, stern, (
+            frontal, lateral, l_oa, half_rho_air, xf_over_loa), waves_on, wave_dir, heading_ref, (
+            wq, wqL, wcx, wcy, wcn) = k
+        if cur_on:
+            d = math.radians(cur_dir[0] + cur_dir[1] * math.sin(cur_dir[2] * t_s))
+            cn, ce = cur_speed * math.cos(d), cur_speed * math.sin(d)
+        else:
+            cn = ce = 0.0
         psi = psi_rad
         c, s = math.cos(psi), math.sin(psi)
         x = y = n = 0.0
-        w = self.cfg.wind
-        if w.enabled:
+        if wind_on:
             # ground velocity in body axes = water-relative + current
             ug = u_mps + cn * c + ce * s
             vg = v_mps - cn * s + ce * c
-            va, gam = relative_wind(w.speed_mps + self.gust_mps, w.direction_from.at(t_s), psi, ug, vg)
-            wx, wy, wn = wind_loads(va, gam, params)
-            x, y, n = x + wx, y + wy, n + wn
-        wv = self.cfg.waves
-        if wv.enabled:
-            dx, dy, dn = wave_drift_loads(wv.amplitude_m, wv.length_m, self.wave_mu(t_s, psi), params)
-            x, y, n = x + dx, y + dy, n + dn
+            # relative_wind
+            speed = wind_speed + self.gust_mps
+            rel = math.radians(wind_from[0] + wind_from[1] * math.sin(wind_from[2] * t_s)) - psi
+            ax = -speed * math.cos(rel) - ug
+            ay = -speed * math.sin(rel) - vg
+            va, gam = math.hypot(ax, ay), math.atan2(-ay, -ax)
+            # blendermann_coefficients and wind_loads
+            neg_c_dl, neg_c_dt, den_k = bow if abs(gam) <= 0.5 * math.pi else stern
+            den = 1.0 - den_k * math.sin(2.0 * gam) ** 2
+            c_y = neg_c_dt * math.sin(gam) / den
+            c_n = (xf_over_loa - 0.18 * (abs(gam) - 0.5 * math.pi)) * c_y
+            q = half_rho_air * va * va
+            x, y, n = x + q * frontal * (neg_c_dl * math.cos(gam) / den), y + q * lateral * c_y, \
+                n + q * lateral * l_oa * c_n
+        if waves_on:
+            chi = math.radians(wave_dir[0] + wave_dir[1] * math.sin(wave_dir[2] * t_s))
+            mu = chi if heading_ref else chi - psi
+            sm = math.sin(mu)
+            x, y, n = x + wq * math.cos(mu) * wcx, y + wq * sm * wcy, n + wqL * sm * wcn
         return ExternalLoads(x, y, n, cn, ce)
+
+    def _constants(self, params: VesselParams) -> tuple:
+        """loads_of's constants for this configuration and vessel, computed again whenever
+        either is another object than last time (both are frozen dataclasses)."""
+        key = (self.cfg, params)
+        cached = self._const_cache
+        if cached is not None and cached[0][0] is key[0] and cached[0][1] is key[1]:
+            return cached[1]
+        cur, w, wv = self.cfg.current, self.cfg.wind, self.cfg.waves
+        win = params.windage
+        l_oa = params.length_overall_m
+
+        def side(c_dl: float) -> tuple[float, float, float]:     # blendermann's c_dl terms
+            ratio = c_dl * win.frontal_area_m2 / win.lateral_area_m2 if win.lateral_area_m2 > 0 else 0.0
+            return -c_dl, -win.c_dt, 0.5 * win.delta_b * (1.0 - ratio / win.c_dt)
+
+        wave = (0.0, 0.0, 0.0, 0.0, 0.0)
+        if wv.enabled:                  # wave_drift_loads' factors
+            L = params.principal.length_m
+            cx, cy, cn = wave_drift_coefficients(wv.length_m / L)
+            q = 0.5 * params.principal.rho_kg_m3 * G_MPS2 * L * wv.amplitude_m * wv.amplitude_m
+            wave = (q, q * L, cx, cy, cn)
+        sin3 = lambda a: (a.mean_deg, a.amplitude_deg, a.omega_rad_s)  # noqa: E731
+        value = (cur.enabled, cur.speed_mps, sin3(cur.direction_to),
+                 w.enabled, w.speed_mps, sin3(w.direction_from),
+                 side(win.c_dl_bow), side(win.c_dl_stern),
+                 (win.frontal_area_m2, win.lateral_area_m2, l_oa, 0.5 * win.rho_air_kg_m3,
+                  win.centroid_forward_m / l_oa),
+                 wv.enabled, sin3(wv.encounter_angle), wv.reference == "heading", wave)
+        self._const_cache = (key, value)
+        return value

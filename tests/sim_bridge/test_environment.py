@@ -124,3 +124,47 @@ def test_environment_yaml_section_unknown_key():
     cfg = from_mapping(EnvironmentConfig, {"waves": {"enabled": True, "amplitude_m": 0.5,
                                                      "reference": "earth"}}, "x")
     assert cfg.waves == WaveConfig(enabled=True, amplitude_m=0.5, reference="earth")
+
+
+def _loads_by_the_functions(env: Environment, t_s: float, u: float, v: float, psi: float,
+                            params) -> tuple[float, float, float, float, float]:
+    """Environment.loads as it was before loads_of: the public functions, composed."""
+    cn, ce = env.current_ne(t_s)
+    c, s = math.cos(psi), math.sin(psi)
+    x = y = n = 0.0
+    w = env.cfg.wind
+    if w.enabled:
+        ug, vg = u + cn * c + ce * s, v - cn * s + ce * c
+        va, gam = relative_wind(w.speed_mps + env.gust_mps, w.direction_from.at(t_s), psi, ug, vg)
+        wx, wy, wn = wind_loads(va, gam, params)
+        x, y, n = x + wx, y + wy, n + wn
+    wv = env.cfg.waves
+    if wv.enabled:
+        dx, dy, dn = wave_drift_loads(wv.amplitude_m, wv.length_m, env.wave_mu(t_s, psi), params)
+        x, y, n = x + dx, y + dy, n + dn
+    return x, y, n, cn, ce
+
+
+def test_loads_of_gives_the_functions_numbers_and_follows_config_and_vessel_changes():
+    """loads_of inlines the load functions with cached constants: bit for bit the functions'
+    numbers, also after the vessel or the configuration changes (the cache must follow)."""
+    import dataclasses
+
+    rng = np.random.default_rng(4)
+    paper = EnvironmentConfig(wind=WindConfig(enabled=True, gust_std_mps=1.0), waves=WaveConfig(enabled=True),
+                              current=CurrentConfig(enabled=True))
+    earth = dataclasses.replace(paper, waves=WaveConfig(enabled=True, length_m=120.0, amplitude_m=1.7,
+                                                        reference="earth"))
+    bigger = dataclasses.replace(YUPENG, windage=dataclasses.replace(YUPENG.windage, lateral_area_m2=1500.0,
+                                                                     c_dl_stern=0.9))
+    env = Environment(paper, np.random.default_rng(1))
+    for cfg, params in [(paper, YUPENG), (paper, bigger), (earth, bigger), (earth, YUPENG),
+                        (EnvironmentConfig(), YUPENG), (paper, YUPENG)]:
+        env.cfg = cfg
+        for _ in range(300):
+            t, u, v, psi = rng.uniform(0, 5000), rng.uniform(-2, 9), rng.uniform(-2, 2), rng.uniform(-9, 9)
+            env.advance(t, 0.1)
+            ld = env.loads_of(t, u, v, psi, params)
+            assert (ld.x_n, ld.y_n, ld.n_nm, ld.current_north_mps, ld.current_east_mps) == \
+                _loads_by_the_functions(env, t, u, v, psi, params)
+            assert env.loads(t, ShipState(u, v, 0.0, 0.0, 0.0, psi), params) == ld
