@@ -21,6 +21,12 @@ from autopilot.guidance.frozen import fast_init
 from autopilot.units import wrap_pi
 
 
+# project_many's constant operands as 0-d arrays (see there)
+_ZERO, _ONE = np.array(0.0), np.array(1.0)
+_SCALE_MIN, _SCALE_MAX = np.array(0.3), np.array(3.0)          # of 1 - kappa y
+_STEP_MIN, _STEP_MAX = np.array(-400.0), np.array(400.0)       # of a Newton step [m]
+
+
 @fast_init
 @dataclass(frozen=True)
 class TrackPoint:
@@ -101,6 +107,10 @@ class PlannedTrack:
         self._l_theta, self._l_kappa, self._l_dkappa = theta.tolist(), kappa.tolist(), dkappa.tolist()
         self._l_dn, self._l_de, self._l_len = self._dn.tolist(), self._de.tolist(), self._len.tolist()
         self._s_list = s.tolist()           # scalar access without numpy scalars (hot path)
+        # project_many's scalars as 0-d arrays (see there)
+        self._c_length = np.array(float(s[-1]))
+        self._c_last = np.array(len(s) - 2, dtype=np.intp)
+        self._c_inv_ds = np.array(1.0 / self.ds_m)
         self._find_straights()
 
     def _find_straights(self) -> None:
@@ -293,10 +303,12 @@ class PlannedTrack:
         Returns:
             Signed cross-track errors [m], positive right of the track.
         """
-        length = self.length_m
-        s = np.minimum(np.maximum(np.asarray(s_hint_m, dtype=float), 0.0), length)
-        last = len(self.s) - 2
-        inv_ds = 1.0 / self.ds_m
+        # The scalar operands are 0-d arrays (_ZERO, self._c_length, ...): numpy 2 takes a
+        # Python float through its slower scalar-promotion path, a 0-d float64 array through
+        # the array one; the values and the arithmetic are the same.
+        length, zero = self._c_length, _ZERO
+        s = np.minimum(np.maximum(np.asarray(s_hint_m, dtype=float), zero), length)
+        last, inv_ds = self._c_last, self._c_inv_ds
         # 1-D takes and elementwise arithmetic only: for tens of points numpy's per-call cost
         # is all there is, and 2-D gathers and broadcasts cost several times a 1-D op
         s_nodes, ds, north, east, theta = self.s, self._ds, self.north, self.east, self.theta
@@ -311,9 +323,9 @@ class PlannedTrack:
             if it == iterations:
                 break
             kap = self.kappa.take(k) + t * self._dka.take(k)
-            scale = np.minimum(np.maximum(1.0 - kap * cross, 0.3), 3.0)
-            step = np.minimum(np.maximum((dn * c + de * sn) / scale, -400.0), 400.0)
-            s = np.minimum(np.maximum(s + step, 0.0), length)
+            scale = np.minimum(np.maximum(_ONE - kap * cross, _SCALE_MIN), _SCALE_MAX)
+            step = np.minimum(np.maximum((dn * c + de * sn) / scale, _STEP_MIN), _STEP_MAX)
+            s = np.minimum(np.maximum(s + step, zero), length)
         return cross
 
     def turn_at(self, s_m: float) -> TurnInfo | None:
