@@ -112,7 +112,9 @@ def predict_track_errors(p: PredictionInput, track: PlannedTrack, s0_m: float, s
 def predict_track_error_sum(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
                             step_s: float, planned_rudder: bool, drift_m: float = 0.0) -> float:
     """sum_j e(k+j) of `predict_track_errors` (what Eq. 11 needs), without building an array."""
-    return sum(_predict_track(p, track, s0_m, steps, step_s, planned_rudder, drift_m))
+    errs = _predict_track(p, track, s0_m, steps, step_s, planned_rudder, drift_m)
+    # as Python floats: sum() over numpy scalars is 4x slower, with the same additions in order
+    return sum(errs.tolist() if isinstance(errs, np.ndarray) else errs)
 
 
 def _predict_track(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
@@ -123,12 +125,15 @@ def _predict_track(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: 
     if errs is not None:
         return errs
     speed, beta = p.speed_mps, p.sideslip_rad
-    adv = speed * step_s
+    # adv and s0 as 0-d arrays: each is an operand of several array operations below, and
+    # numpy 2 is slower with a Python float operand than with a 0-d array (the same values)
+    adv = np.array(speed * step_s)
+    s0 = np.array(s0_m)
     inv_t = 1.0 / p.time_constant_s
     accel0 = p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2
     m = _euler_matrices(1.0 - step_s * inv_t, steps, step_s)
     if planned_rudder:
-        kap, dkap = track.kappa_at(s0_m + adv * m.j0)         # at s0 + U T1 j, j = 0 .. n-1
+        kap, dkap = track.kappa_at(s0 + adv * m.j0)           # at s0 + U T1 j, j = 0 .. n-1
         # b0 * delta_ff = (U^2 kappa' + U kappa / T): the yaw acceleration the plan asks for
         accel_ff = (speed * speed) * dkap + (speed * inv_t) * kap
         # psi_j = psi_0 + T1 sum_{i<j} r_i, r_j = q^j r_0 + T1 sum_{i<j} q^(j-1-i) a_i
@@ -140,7 +145,7 @@ def _predict_track(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: 
     # position_{j+1} = position_j + T1 U (cos, sin)(psi_j + beta_j)
     ns = np.add.accumulate(np.cos(chi)) * adv + p.north_m
     es = np.add.accumulate(np.sin(chi)) * adv + p.east_m
-    return track.project_many(ns, es, s0_m + adv * m.j1)
+    return track.project_many(ns, es, s0 + adv * m.j1)
 
 
 def _predict_on_straight(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,

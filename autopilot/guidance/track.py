@@ -199,7 +199,7 @@ class PlannedTrack:
 
     def kappa_at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(kappa, dkappa) at many arc lengths (clamped), linearly interpolated."""
-        s_m = np.minimum(np.maximum(s_m, 0.0), self.length_m)
+        s_m = np.minimum(np.maximum(s_m, _ZERO), self._c_length)
         return np.interp(s_m, self.s, self.kappa), np.interp(s_m, self.s, self.dkappa)
 
     def locate(self, north_m: float, east_m: float, s_hint_m: float, back_m: float = 150.0,
