@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -119,10 +118,26 @@ def load_sim_scenario(path: str | Path, sets: list[tuple[str, Any]] | None = Non
 
 # -- sensors and the simulated ship ---------------------------------------------------------
 
-@lru_cache(maxsize=16)
+_last_noise: tuple = (None, None)       # (SensorNoise, its scales): sense's one-entry cache
+
+
 def _noise_scales(noise: SensorNoise) -> np.ndarray | None:
     """Standard deviations of the sensors with noise, in the order `sense` draws them
-    (north, east, heading, yaw rate, SOG, COG; position counts twice); None: no noise."""
+    (north, east, heading, yaw rate, SOG, COG; position counts twice); None: no noise.
+
+    Kept for the last SensorNoise object seen (frozen: the same object, the same scales),
+    as hashing it for an lru_cache would cost more than the draw it serves.
+    """
+    global _last_noise
+    last = _last_noise                  # read once: another thread may replace it
+    if noise is last[0]:
+        return last[1]
+    scales = _scales_of(noise)
+    _last_noise = (noise, scales)
+    return scales
+
+
+def _scales_of(noise: SensorNoise) -> np.ndarray | None:
     sds = [sd for sd, on in ((noise.position_m, noise.position_m > 0.0),
                              (noise.position_m, noise.position_m > 0.0),
                              (noise.heading_deg, noise.heading_deg > 0.0),

@@ -42,23 +42,34 @@ class _RudderShaper:
         self.filtered_rad = 0.0
         self.last_cmd_rad = 0.0
 
+    @property
+    def limits(self) -> ServoLimits:
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: ServoLimits) -> None:
+        # the limits in radians, converted once here (ServoLimits converts at every read)
+        self._limits = limits
+        self._angle_max = limits.angle_max_rad
+        self._rate_max = limits.rate_max_rad_s
+
     def reset(self, rudder_rad: float) -> None:
         self.filtered_rad = self.last_cmd_rad = rudder_rad
 
     def shape(self, demand_rad: float, dt: float) -> tuple[float, bool]:
-        lim = self.limits
+        a_max = self._angle_max
         if self.filter_s > 0.0:
             # anti-windup: the filter state never leaves the angle limits, so coming out
             # of saturation does not first have to unwind a demand beyond the stop
-            demand = clamp(demand_rad, -lim.angle_max_rad, lim.angle_max_rad)
+            demand = clamp(demand_rad, -a_max, a_max)
             self.filtered_rad += min(dt / self.filter_s, 1.0) * (demand - self.filtered_rad)
             demand = self.filtered_rad
-            saturated_by_angle = abs(demand_rad) > lim.angle_max_rad
+            saturated_by_angle = abs(demand_rad) > a_max
         else:
-            demand = clamp(demand_rad, -4.0 * lim.angle_max_rad, 4.0 * lim.angle_max_rad)
+            demand = clamp(demand_rad, -4.0 * a_max, 4.0 * a_max)
             saturated_by_angle = False
-        cmd = rate_limited_step(self.last_cmd_rad, demand, lim.angle_max_rad, lim.rate_max_rad_s, dt)
-        at_stop = saturated_by_angle and abs(cmd) >= lim.angle_max_rad - 1e-9
+        cmd = rate_limited_step(self.last_cmd_rad, demand, a_max, self._rate_max, dt)
+        at_stop = saturated_by_angle and abs(cmd) >= a_max - 1e-9
         saturated = abs(cmd - demand) > 1e-9 or at_stop
         self.last_cmd_rad = cmd
         return cmd, saturated

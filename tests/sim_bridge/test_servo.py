@@ -47,3 +47,16 @@ def test_ramp_returns_start_and_rate():
     start, rate = servo.ramp(0.5)
     assert start == 0.0
     assert math.degrees(rate) == pytest.approx(5.0, abs=1e-9)
+
+
+def test_servo_follows_new_limits():
+    """The limits are converted to radians once; replacing them must take effect."""
+    servo = RudderServo(ServoLimits(angle_max_deg=35.0, rate_max_deg_s=5.0))
+    servo.command(math.radians(30.0))
+    servo.step(1.0)
+    assert math.degrees(servo.angle_rad) == pytest.approx(5.0)
+    servo.limits = ServoLimits(angle_max_deg=8.0, rate_max_deg_s=2.0)
+    servo.step(1.0)
+    assert math.degrees(servo.angle_rad) == pytest.approx(7.0)
+    servo.step(1.0)
+    assert math.degrees(servo.angle_rad) == pytest.approx(8.0)

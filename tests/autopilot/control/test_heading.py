@@ -169,3 +169,17 @@ def test_command_filter_does_not_wind_up_beyond_the_stop():
     assert ctl._shaper.filtered_rad <= LIM.angle_max_rad + 1e-12
     out = ctl.update(math.radians(-60.0), 0.0, delta, 0.1)   # full port demand now
     assert math.degrees(out.rudder_cmd_rad) < 35.0 - 0.4     # moving after one step (0.5 deg at 5 deg/s)
+
+
+def test_rudder_shaper_follows_new_limits():
+    """The shaper converts its limits to radians once; replacing them must take effect."""
+    from autopilot.control.heading import _RudderShaper
+
+    shaper = _RudderShaper(ServoLimits(35.0, 5.0), 0.0)
+    cmd, sat = shaper.shape(math.radians(30.0), 1.0)
+    assert math.degrees(cmd) == pytest.approx(5.0) and sat
+    shaper.limits = ServoLimits(6.0, 2.0)
+    cmd, sat = shaper.shape(math.radians(30.0), 1.0)
+    assert math.degrees(cmd) == pytest.approx(6.0) and sat
+    cmd, _ = shaper.shape(math.radians(-30.0), 1.0)
+    assert math.degrees(cmd) == pytest.approx(4.0)
