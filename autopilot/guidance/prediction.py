@@ -16,7 +16,7 @@ from functools import lru_cache
 import numpy as np
 
 from autopilot.guidance.frozen import fast_init
-from autopilot.guidance.path import Path, SwitchRule, passed_waypoint
+from autopilot.guidance.path import Path, SwitchRule
 from autopilot.guidance.track import PlannedTrack
 
 
@@ -64,25 +64,39 @@ def predict_errors(p: PredictionInput, path: Path, active_index: int, steps: int
     speed, beta = p.speed_mps, p.sideslip_rad
     index = active_index
     last = path.last_index
+    radii = path.radii_m
+    # passed_waypoint(leg, n, e, rule, radius) inlined with the leg's numbers in locals (the
+    # same comparisons and products; this loop is the polyline controller's hot path)
+    circle, normal = rule in ("circle", "either"), rule in ("normal_line", "either")
     leg = path.leg_to(index)
-    active = leg
+    end_n, end_e, lc, ls = leg.end_n_m, leg.end_e_m, leg.cos_t, leg.sin_t
+    rad = radii[index] if radius_m is None else radius_m
+    act_n, act_e, act_c, act_s = leg.start_n_m, leg.start_e_m, leg.cos_t, leg.sin_t
+    start_n, start_e = act_n, act_e
     legs, errs, errs_active = [], [], []
     cos, sin = math.cos, math.sin
+    adv = step_s * speed
     for _ in range(steps):
         chi = psi + beta
-        n += step_s * speed * cos(chi)
-        e += step_s * speed * sin(chi)
+        n += adv * cos(chi)
+        e += adv * sin(chi)
         psi += step_s * r
         r += step_s * (a * r + bu)
-        while index < last and passed_waypoint(leg, n, e, rule,
-                                               path.radii_m[index] if radius_m is None else radius_m):
+        while index < last:
+            dn, de = n - end_n, e - end_e
+            if not ((circle and dn * dn + de * de <= rad * rad)
+                    or (normal and dn * lc + de * ls >= 0.0)):
+                break
             index += 1
             leg = path.leg_to(index)
-        dn, de = n - leg.start_n_m, e - leg.start_e_m
+            end_n, end_e, lc, ls = leg.end_n_m, leg.end_e_m, leg.cos_t, leg.sin_t
+            start_n, start_e = leg.start_n_m, leg.start_e_m
+            rad = radii[index] if radius_m is None else radius_m
+        dn, de = n - start_n, e - start_e
         legs.append(index)
-        errs.append(-dn * leg.sin_t + de * leg.cos_t)
-        dn, de = n - active.start_n_m, e - active.start_e_m
-        errs_active.append(-dn * active.sin_t + de * active.cos_t)
+        errs.append(-dn * ls + de * lc)
+        dn, de = n - act_n, e - act_e
+        errs_active.append(-dn * act_s + de * act_c)
     return PredictedErrors(tuple(legs), tuple(errs), tuple(errs_active))
 
 

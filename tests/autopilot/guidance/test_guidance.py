@@ -114,3 +114,48 @@ def test_predictor_uses_the_same_per_waypoint_circles_as_the_switching():
     # switched once the predicted point is 1000 m from the waypoint (north >= 1000 m)
     assert 500.0 + 7.2 * 2.0 * (first_next + 1) >= 1000.0
     assert 500.0 + 7.2 * 2.0 * first_next < 1000.0
+
+
+def _predict_errors_with_passed_waypoint(p, path, active_index, steps, step_s, rule, radius_m=None):
+    """predict_errors as written before passed_waypoint was inlined into its loop."""
+    n, e, psi, r = p.north_m, p.east_m, p.heading_rad, p.yaw_rate_rad_s
+    a = -1.0 / p.time_constant_s
+    bu = p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2
+    index, last = active_index, path.last_index
+    leg = active = path.leg_to(index)
+    legs, errs, errs_active = [], [], []
+    for _ in range(steps):
+        chi = psi + p.sideslip_rad
+        n += step_s * p.speed_mps * math.cos(chi)
+        e += step_s * p.speed_mps * math.sin(chi)
+        psi += step_s * r
+        r += step_s * (a * r + bu)
+        while index < last and passed_waypoint(leg, n, e, rule,
+                                               path.radii_m[index] if radius_m is None else radius_m):
+            index += 1
+            leg = path.leg_to(index)
+        dn, de = n - leg.start_n_m, e - leg.start_e_m
+        legs.append(index)
+        errs.append(-dn * leg.sin_t + de * leg.cos_t)
+        dn, de = n - active.start_n_m, e - active.start_e_m
+        errs_active.append(-dn * active.sin_t + de * active.cos_t)
+    return tuple(legs), tuple(errs), tuple(errs_active)
+
+
+@pytest.mark.parametrize("rule", ["circle", "normal_line", "either"])
+def test_predict_errors_inlined_switching_gives_the_same_numbers(rule):
+    """The switching rule inlined in the prediction loop: bit for bit passed_waypoint's."""
+    import random
+
+    rnd = random.Random(5)
+    path = Path([Waypoint(0, 0), Waypoint(1000, 0), Waypoint(1400, 500), Waypoint(1300, 1200),
+                 Waypoint(2500, 1300)], 300.0, 900.0)
+    for _ in range(400):
+        s = PredictionInput(rnd.uniform(-200, 2600), rnd.uniform(-300, 1500), rnd.uniform(-4, 4),
+                            rnd.uniform(-0.02, 0.02), rnd.uniform(2, 9), rnd.uniform(-0.1, 0.1),
+                            rnd.uniform(-0.6, 0.6), rnd.uniform(-0.003, 0.003), 0.0013, 297.75)
+        active = rnd.randint(1, path.last_index)
+        radius = rnd.choice([None, 250.0])
+        got = predict_errors(s, path, active, 40, 1.75, rule, radius)
+        assert (got.legs, got.errors_m, got.errors_active_m) == \
+            _predict_errors_with_passed_waypoint(s, path, active, 40, 1.75, rule, radius)
