@@ -240,8 +240,10 @@ class PlannedTrack:
     def _nearest_in(self, n: float, e: float, i0: int, i1: int) -> tuple[int, float, float]:
         an, ae = self.north[i0:i1], self.east[i0:i1]
         dn, de = self._dn[i0:i1], self._de[i0:i1]
-        t = np.minimum(np.maximum(((n - an) * dn + (e - ae) * de) / self._len2[i0:i1], 0.0), 1.0)
-        rn, re = n - an - t * dn, e - ae - t * de
+        # n - an and e - ae once (0-d operands: see project_many): the same values as twice
+        pn, pe = np.array(n) - an, np.array(e) - ae
+        t = np.minimum(np.maximum((pn * dn + pe * de) / self._len2[i0:i1], _ZERO), _ONE)
+        rn, re = pn - t * dn, pe - t * de
         d2 = rn * rn + re * re
         j = int(d2.argmin())
         return i0 + j, float(t[j]), float(d2[j])
