@@ -111,6 +111,7 @@ class PlannedTrack:
         self._c_length = np.array(float(s[-1]))
         self._c_last = np.array(len(s) - 2, dtype=np.intp)
         self._c_inv_ds = np.array(1.0 / self.ds_m)
+        self._last_seg = len(s) - 2         # _index's upper bound
         self._find_straights()
 
     def _find_straights(self) -> None:
@@ -186,7 +187,13 @@ class PlannedTrack:
         return self.waypoint_s[-1]
 
     def _index(self, s_m: float) -> int:
-        return int(min(max(s_m / self.ds_m, 0.0), len(self.s) - 2))
+        # int(min(max(s_m / ds, 0.0), len(s) - 2)) without the builtins' call costs (NaN
+        # still reaches int() and raises); it runs several times per control step
+        x = s_m / self.ds_m
+        if x < 0.0:
+            x = 0.0
+        last = self._last_seg
+        return int(last if x > last else x)
 
     def at(self, s_m: float) -> tuple[float, float, float, float, float]:
         """(north, east, theta, kappa, dkappa) at arc length s_m (clamped to the track)."""

@@ -236,3 +236,15 @@ def test_bad_polylines_are_refused():
         plan_track(wps((0, 0)), DESIGN)
     with pytest.raises(ValueError, match="repeats"):
         plan_track(wps((0, 0), (100, 0), (100, 0)), DESIGN)
+
+
+def test_segment_index_is_the_clamped_quotient():
+    """_index (written without min/max for speed) is int(min(max(s / ds, 0), len(s) - 2))."""
+    track = plan_track([Waypoint(0, 0), Waypoint(1000, 0), Waypoint(3000, 2000)], DESIGN)
+    rng = np.random.default_rng(2)
+    values = list(rng.uniform(-100.0, track.length_m + 100.0, 20000)) + list(track.s[:200]) + \
+        [0.0, -0.0, -1e-300, track.length_m, float(track.s[-2]), math.inf, -math.inf]
+    for s in values:
+        assert track._index(float(s)) == int(min(max(float(s) / track.ds_m, 0.0), len(track.s) - 2))
+    with pytest.raises(ValueError):
+        track._index(math.nan)
