@@ -91,3 +91,23 @@ def test_compare_prints_one_table_and_writes_a_combined_plot(tmp_path, capsys):
     data = json.loads((tmp_path / "compare.json").read_text())
     assert data["n40"]["prediction_steps"] == 40 and data["n0"]["prediction_steps"] == 0
     assert (tmp_path / "compare.png").stat().st_size > 10_000
+
+
+def test_the_end_of_run_conversions_give_the_per_sample_numbers():
+    """run_lockstep collects radians and r_dot and converts the columns once with numpy: the
+    conversions must equal math.degrees, wrap_pi and true_disturbance sample by sample."""
+    import math
+
+    from autopilot.units import wrap_pi
+    from hil.track import true_disturbance
+
+    rng = np.random.default_rng(8)
+    x = np.concatenate([rng.normal(0.0, 3.0, 20000), rng.normal(0.0, 300.0, 20000),
+                        [0.0, -0.0, math.pi, -math.pi, 2 * math.pi, -3 * math.pi, 1e-300, 1e6]])
+    assert np.degrees(x).tolist() == [math.degrees(v) for v in x.tolist()]
+    wrapped = np.degrees((x + math.pi) % (2.0 * math.pi) - math.pi)
+    assert wrapped.tolist() == [math.degrees(wrap_pi(v)) for v in x.tolist()]
+    ra, r, d = rng.normal(0, 1e-3, 5000), rng.normal(0, 1e-2, 5000), rng.normal(0, 0.3, 5000)
+    f = true_disturbance(ra, r, d, gain_per_s=0.048, time_constant_s=92.3)
+    assert f.tolist() == [true_disturbance(a, b, c, gain_per_s=0.048, time_constant_s=92.3)
+                          for a, b, c in zip(ra.tolist(), r.tolist(), d.tolist())]
