@@ -265,6 +265,12 @@ class Autopilot:
                          idle_clock=self.wall)
 
     def _can_fds(self) -> list[int] | None:
+        if self.control_task.before_step is not None:
+            # lockstep SITL (on_step): every control step reads the bus first, and the 100 Hz
+            # timer does the rest; a frame needs no wake-up of its own (per sample they are the
+            # servo's Status, just before the sample, and our own command's echo, just after
+            # it: waking for them cost 0.7 extra passes of the loop per sample)
+            return []
         fd = self.bus.fileno()
         return None if fd is None else [fd]
 

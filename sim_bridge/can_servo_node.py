@@ -146,6 +146,12 @@ class CanServoNode:
         self._stats.rx_undecodable = self._bus.undecodable
         return dataclasses.replace(self._stats, rx=dataclasses.replace(self._stats.rx))
 
+    @property
+    def commands(self) -> int:
+        """Accepted command entries so far: stats.commands without the snapshot (the lockstep
+        loop asks after every frame; a snapshot copies two dataclasses)."""
+        return self._stats.commands
+
     def fault_active(self, now_s: float) -> Fault:
         """The injected fault in effect at now_s [s]."""
         if self.cfg.fault == "none" or self._t0_s is None:

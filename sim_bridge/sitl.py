@@ -143,6 +143,11 @@ class ExternalServo:
     def stats(self) -> ExternalServoStats:
         return dataclasses.replace(self._stats, rx=dataclasses.replace(self._stats.rx))
 
+    @property
+    def commands(self) -> int:
+        """The autopilot's command entries seen so far (stats.commands without the snapshot)."""
+        return self._stats.commands
+
     def _accept(self, cid: Any) -> bool:
         if cid.service:
             return False
@@ -302,23 +307,36 @@ class SitlShip:
         sim, s = self.sim, self.sim.state
         return (sim.t_s, s.north_m, s.east_m, s.psi_rad, s.u_mps, s.v_mps, s.r_rad_s,
                 sim.rudder_angle_rad, self.node.servo.command_rad, sim.sog_mps, sim.cog_rad,
-                sim.yaw_accel_rad_s2, self.node.stats.commands, int(self.node.timed_out))
+                sim.yaw_accel_rad_s2, self.node.commands, int(self.node.timed_out))
 
 
 # -- transports -----------------------------------------------------------------------------
 
 class _UdpWriter:
-    """File-like sink for pymavlink's encoder: one datagram per packet, errors counted."""
+    """File-like sink for pymavlink's encoder: the packets written between two flush() calls
+    go out as one datagram (both halves of a sample: one sendto, and the autopilot reads the
+    pair in one wake-up; MAVLink over UDP may carry several packets per datagram, and the
+    autopilot's reader parses each datagram whole, autopilot/links/mavlink/datagram.py);
+    errors counted."""
 
     def __init__(self, host: str, port: int) -> None:
         self.addr = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._pending: list[bytes] = []
         self.sent = 0
         self.errors = 0
 
     def write(self, buf: bytes) -> None:
+        self._pending.append(bytes(buf))
+
+    def flush(self) -> None:
+        """Send what was written since the last flush as one datagram (nothing: no datagram)."""
+        if not self._pending:
+            return
+        data = b"".join(self._pending)
+        self._pending.clear()
         try:
-            self.sock.sendto(buf, self.addr)
+            self.sock.sendto(data, self.addr)
             self.sent += 1
         except OSError as err:      # e.g. ECONNREFUSED while the autopilot is not up yet
             self.errors += 1
@@ -345,8 +363,10 @@ class NavOutput:
         self.samples = 0
 
     def send(self, nav: NavState, frame: LocalFrame) -> None:
+        """Both halves of one sample, in one datagram."""
         for msg in nav_messages(nav, frame):
             self._mav.send(msg)
+        self._out.flush()
         self.samples += 1
 
     @property
@@ -466,7 +486,7 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
         ship.step(now)
         if ship.t_s >= next_progress:
             next_progress += PROGRESS_EVERY_S
-            log.info("t = %.0f s, lag %.3f s, CAN commands %d", ship.t_s, lag, ship.node.stats.commands)
+            log.info("t = %.0f s, lag %.3f s, CAN commands %d", ship.t_s, lag, ship.node.commands)
     st.steps = ship.steps
     st.sim_s = ship.t_s
     st.wall_s = clock.now() - wall_start
@@ -532,7 +552,7 @@ def await_command(ship: SitlShip, bus: Any, link_now_s: float, before: int, time
     deadline = t0 + timeout_s
     while True:
         ship.service_links(link_now_s)
-        if ship.node.stats.commands > before:
+        if ship.node.commands > before:
             return clock.now() - t0
         now = clock.now()
         if now >= deadline or stop.is_set():
@@ -611,7 +631,7 @@ def run_lockstep_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, bus: A
             nav = dataclasses.replace(ship.sample(), stamp_s=t + control_period_s)
             awaiting = on_control_grid(t + control_period_s, control_period_s)
             ship.service_links(link_now)             # what arrived unasked is not the answer
-            before = ship.node.stats.commands
+            before = ship.node.commands
             out.send(nav, ship.frame)
             st.samples += 1
             if awaiting:
@@ -638,7 +658,7 @@ def run_lockstep_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, bus: A
     st.steps = ship.steps
     st.sim_s = ship.t_s
     st.wall_s = clock.now() - wall_start
-    st.unawaited_commands = max(ship.node.stats.commands - st.answered, 0)
+    st.unawaited_commands = max(ship.node.commands - st.answered, 0)
     return st
 
 

@@ -32,7 +32,7 @@ import math
 import threading
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Literal
+from typing import Any, Literal
 
 from autopilot import dronecan_wire as wire
 from autopilot.clock import Clock
@@ -196,6 +196,7 @@ class CanServoAdapter:
         # command
         self._desired_rad = 0.0
         self._commanding = False
+        self._cmd_msg: Any = None         # the ArrayCommand, built once (_send_command)
         # timing
         self._t0_s: float | None = None
         self._next_cmd_s = 0.0
@@ -542,7 +543,16 @@ class CanServoAdapter:
         if abs(self.commanded_rad - self._desired_rad) > 0.0:
             self._stats.commands_clamped += 1
         ctype = wire.COMMAND_TYPE_UNITLESS if cfg.command_type == "unitless" else wire.COMMAND_TYPE_POSITION
-        msg = wire.make_array_command([(cfg.actuator_id, ctype, value)])
+        # One ArrayCommand reused, its one entry set in place: building a pydronecan message
+        # costs 3-4x setting its fields (as the servo node's Status, docs/can.md section 8)
+        msg = self._cmd_msg
+        if msg is None:
+            msg = self._cmd_msg = wire.make_array_command([(cfg.actuator_id, ctype, value)])
+        else:
+            entry = msg.commands[0]
+            entry.actuator_id = cfg.actuator_id
+            entry.command_type = ctype
+            entry.command_value = value
         if self._send(msg, cfg.command_priority, ("msg", wire.DTID_ARRAY_COMMAND), now_s,
                       counter="tx_commands"):
             self._stats.last_command_tx_s = now_s

@@ -259,6 +259,13 @@ class MavlinkNavSource:
         self.last_fix = (pos.lat_deg, pos.lon_deg)
         self.stats.accepted += 1
 
+    def fix_of(self, nav: NavState) -> tuple[float, float] | None:
+        """The received (lat_deg, lon_deg) that `nav` was made from, when `nav` is the newest
+        NavState; None otherwise. Telemetry shows the position as lat/lon: this is the exact
+        point `frame.to_geodetic(nav.north_m, nav.east_m)` would find again (its inverse) at
+        a fraction of the cost (about 0.5 ms of pymap3d iterations per view)."""
+        return self.last_fix if nav is self._last else None
+
     def filenos(self) -> list[int] | None:
         """The connection's descriptor (NavSource.filenos)."""
         fd = connection_fd(self._conn)

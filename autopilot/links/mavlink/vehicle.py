@@ -202,7 +202,7 @@ class MavlinkVehicle:
             time_boot_ms=max(0, int(self.boot_time_s() * 1000.0)) & 0xFFFFFFFF,
             mode=self.manager.mode.number, autonomous=self.manager.mode.autonomous,
             armed=self.manager.armed, nav=nav,
-            position_deg=frame.to_geodetic(nav.north_m, nav.east_m) if (nav and frame) else None,
+            position_deg=self._position_deg(nav, frame),
             home=home,
             home_local=_home_local(frame, home),
             control=self.manager.last_output, target_speed_mps=self.manager.target_speed_mps,
@@ -216,6 +216,16 @@ class MavlinkVehicle:
             nav_stale_events=nav_stats.stale_events if nav_stats is not None else 0,
             health=self.health() if self.health is not None else None,
             signing_rejected=self.links.total_signing_rejected() if self.signing.enabled else None)
+
+    def _position_deg(self, nav: NavState | None, frame: LocalFrame | None) -> tuple[float, float] | None:
+        """(lat_deg, lon_deg) of nav: the nav source's received fix when it has it (the MAVLink
+        source: `fix_of`, the same point without the inverse's iterations), else the frame's
+        inverse; None without a position or a frame."""
+        if nav is None or frame is None:
+            return None
+        fix_of = getattr(self.nav, "fix_of", None)
+        fix = fix_of(nav) if fix_of is not None else None
+        return fix if fix is not None else frame.to_geodetic(nav.north_m, nav.east_m)
 
     # -- small services ----------------------------------------------------------------------------
     def _drain_events(self) -> None:
