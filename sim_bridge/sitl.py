@@ -550,21 +550,23 @@ def await_command(ship: SitlShip, bus: Any, link_now_s: float, before: int, time
     """
     t0 = clock.now()
     deadline = t0 + timeout_s
+    now = t0
     while True:
-        ship.service_links(link_now_s)
-        if ship.node.commands > before:
-            return clock.now() - t0
-        now = clock.now()
-        if now >= deadline or stop.is_set():
-            return None
+        # the bus was drained just before the sample went out: wait first, and serve the
+        # node only when a frame is there (one service per frame, not one per look)
         try:
-            while not bus.wait(min(deadline - now, 0.05)):     # a frame: drain and look again
-                now = clock.now()
-                if now >= deadline or stop.is_set():
-                    break
+            ready = bus.wait(max(min(deadline - now, 0.05), 0.0))
         except CanBusError as err:
             log.warning("lockstep: %s", err)
             stop.wait(0.01)
+            ready = True                                  # look at what the node has anyway
+        if ready:
+            ship.service_links(link_now_s)
+            if ship.node.commands > before:
+                return clock.now() - t0
+        now = clock.now()
+        if now >= deadline or stop.is_set():
+            return None
 
 
 def run_lockstep_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, bus: Any,

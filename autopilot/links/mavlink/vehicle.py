@@ -122,6 +122,7 @@ class MavlinkVehicle:
         self.mission = mission
         self.params = params
         self.nav = nav
+        self._home_local_cache: tuple[Any, Any, tuple[float, float]] | None = None   # (frame, home, local)
         self.rudder = rudder
         self.clock = link_clock
         self.control_clock = control_clock
@@ -204,7 +205,7 @@ class MavlinkVehicle:
             armed=self.manager.armed, nav=nav,
             position_deg=self._position_deg(nav, frame),
             home=home,
-            home_local=_home_local(frame, home),
+            home_local=self._home_local(frame, home),
             control=self.manager.last_output, target_speed_mps=self.manager.target_speed_mps,
             rudder_command_rad=self.rudder.command_rad, rudder_angle_max_rad=self.rudder.angle_max_rad,
             rudder_healthy=self.rudder.healthy,
@@ -216,6 +217,15 @@ class MavlinkVehicle:
             nav_stale_events=nav_stats.stale_events if nav_stats is not None else 0,
             health=self.health() if self.health is not None else None,
             signing_rejected=self.links.total_signing_rejected() if self.signing.enabled else None)
+
+    def _home_local(self, frame: LocalFrame | None, home: tuple[float, float, float] | None) -> tuple[float, float]:
+        """_home_local(frame, home), kept while neither changes (a pymap3d call per view saved)."""
+        cached = self._home_local_cache
+        if cached is not None and cached[0] is frame and cached[1] == home:
+            return cached[2]
+        local = _home_local(frame, home)
+        self._home_local_cache = (frame, home, local)
+        return local
 
     def _position_deg(self, nav: NavState | None, frame: LocalFrame | None) -> tuple[float, float] | None:
         """(lat_deg, lon_deg) of nav: the nav source's received fix when it has it (the MAVLink
