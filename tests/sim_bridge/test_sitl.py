@@ -265,3 +265,31 @@ def test_warm_inverse_gives_the_frames_own_answer_on_the_wire():
         assert frame.to_local(*a) == pytest.approx((n, e), abs=1e-5)
     a = fast.to_geodetic(19000.0, 5000.0)                # a jump of 19 km: still exact
     assert frame.to_local(*a) == pytest.approx((19000.0, 5000.0), abs=1e-5) and fast.fallbacks == 0
+
+
+def test_nav_output_sends_both_halves_of_a_sample_in_one_datagram():
+    """One sendto per sample: GLOBAL_POSITION_INT then ATTITUDE of the same time_boot_ms in one
+    datagram, which a pymavlink parser (the autopilot's per-datagram reader) splits in two."""
+    import socket
+    from autopilot.geo import LocalFrame
+    from autopilot.mavlink_wire import dialect as M
+    from autopilot.types import NavState
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    out = sitl.NavOutput(f"udpout:127.0.0.1:{rx.getsockname()[1]}")
+    try:
+        frame = LocalFrame(59.9, 10.7)
+        for k in range(3):
+            out.send(NavState(stamp_s=0.1 * k, north_m=10.0 * k, east_m=-5.0, heading_rad=0.3,
+                              sog_mps=7.0, cog_rad=0.31, yaw_rate_rad_s=0.01), frame)
+        for k in range(3):
+            data = rx.recv(4096)
+            msgs = M.MAVLink(None).parse_buffer(data)
+            assert [m.get_type() for m in msgs] == ["GLOBAL_POSITION_INT", "ATTITUDE"]
+            assert msgs[0].time_boot_ms == msgs[1].time_boot_ms == 100 * k
+            assert all(m.get_srcSystem() == 250 for m in msgs)
+        assert out.samples == 3 and out.send_errors == 0
+    finally:
+        out.close()
+        rx.close()

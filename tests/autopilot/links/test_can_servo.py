@@ -620,3 +620,23 @@ def test_a_servo_clock_lagging_the_simulator_does_not_make_a_turning_servo_impla
         assert r.adapter.stats.rx_status_implausible >= 1
     finally:
         r.close()
+
+
+def test_reused_array_command_sends_the_frames_a_fresh_one_would(channel):
+    """The adapter sets its one ArrayCommand in place (built once): each command's frames are
+    byte for byte those of a message built afresh with the same value and transfer id."""
+    r = Rig(channel, CanServoConfig(command_timing="on_step"))
+    try:
+        r.adapter.service(0.0)
+        r.sniff()
+        for tid, deg in enumerate((3.0, -17.5, 35.0, 0.0, 90.0)):
+            r.adapter.command(math.radians(deg))
+            sent = [m for m in iter(lambda: r.sniffer.recv(0.0), None)
+                    if wire.parse_can_id(m.arbitration_id).data_type_id == wire.DTID_ARRAY_COMMAND]
+            value = max(-1.0, min(1.0, deg / 35.0))
+            fresh = wire.encode_transfer(wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, value)]),
+                                         10, tid, 8)
+            assert [bytes(m.data) for m in sent] == [bytes(m.data) for m in fresh]
+            assert [m.arbitration_id for m in sent] == [m.arbitration_id for m in fresh]
+    finally:
+        r.close()

@@ -184,3 +184,23 @@ def test_a_dead_simulator_shows_on_the_wall_clock():
     conn.put(att(5100, 0.0))
     src.service()
     assert src.latest(sim.now()) is not None
+
+
+def test_fix_of_is_the_received_fix_of_the_newest_sample_only():
+    """Telemetry's lat/lon of a NavState: the fix it was made from (the frame's inverse would
+    find the same point), and None for any other NavState."""
+    src, conn = make()
+    f = LocalFrame(59.9, 10.7)
+    lat, lon = f.to_geodetic(1234.5, -678.9)
+    conn.put(gpi(1000, lat, lon))
+    conn.put(att(1000, 0.2))
+    src.service()
+    first = src.latest(5.0)
+    assert first is not None and src.fix_of(first) == (round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7)
+    back = f.to_geodetic(first.north_m, first.east_m)
+    assert src.fix_of(first) == pytest.approx(back, abs=1e-9)
+    lat2, lon2 = f.to_geodetic(1240.0, -670.0)
+    conn.put(gpi(1100, lat2, lon2))
+    conn.put(att(1100, 0.2))
+    src.service()
+    assert src.fix_of(first) is None and src.fix_of(src.latest(5.0)) is not None
