@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import struct
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Mapping
 
@@ -24,6 +25,8 @@ from autopilot.mavlink_wire import dialect as M
 log = logging.getLogger(__name__)
 
 COMPONENT_ID = 1            # MAV_COMP_ID_AUTOPILOT1
+# a datagram of coalesced messages (LinkSet.batched) stays within a 1500-byte Ethernet MTU
+MAX_BATCH_BYTES = 1200
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,46 @@ def connect(url: str, sysid: int) -> Any:
         raise ConfigError(f"mavlink link {url!r}: {err}") from err
 
 
+class DatagramBatcher:
+    """The `mav.file` of a UDP link: a packet is written at once, except inside
+    `LinkSet.batched()`, where the packets are coalesced into datagrams of at most
+    MAX_BATCH_BYTES (MAVLink over UDP may carry several packets per datagram; ground
+    stations parse a datagram as a stream, and our own reader parses it whole, datagram.py).
+    One datagram instead of one per message: one wake-up of the ground station per pass.
+
+    Args:
+        write: the connection's own write (pymavlink's mavudp.write: one datagram per call).
+    """
+
+    def __init__(self, write: Callable[[bytes], None]) -> None:
+        self._write = write
+        self._pending: list[bytes] = []
+        self._size = 0
+        self.batching = False
+        self.datagrams = 0
+
+    def write(self, buf: bytes) -> None:
+        if not self.batching:
+            self._send(bytes(buf))
+            return
+        if self._pending and self._size + len(buf) > MAX_BATCH_BYTES:
+            self.flush()
+        self._pending.append(bytes(buf))
+        self._size += len(buf)
+
+    def flush(self) -> None:
+        """Send what was coalesced (nothing: no datagram)."""
+        if self._pending:
+            data = b"".join(self._pending)
+            self._pending.clear()
+            self._size = 0
+            self._send(data)
+
+    def _send(self, data: bytes) -> None:
+        self._write(data)
+        self.datagrams += 1
+
+
 class LinkSet:
     """All links of the vehicle: send, broadcast, read-and-dispatch, close.
 
@@ -124,6 +167,26 @@ class LinkSet:
         self.signing = signing
         self._links = [Link(i, url, connect(url, cfg.sysid), LinkStats()) for i, url in enumerate(cfg.links)]
         self._closed = False
+        # UDP links write through a batcher (pymavlink's MAVLink.send writes to mav.file)
+        self._batchers: dict[int, DatagramBatcher] = {}
+        for link in self._links:
+            if isinstance(link.conn, mavutil.mavudp):
+                batcher = DatagramBatcher(link.conn.write)
+                link.conn.mav.file = batcher
+                self._batchers[link.index] = batcher
+
+    @contextmanager
+    def batched(self) -> Iterator[None]:
+        """Coalesce what is sent on each UDP link meanwhile into as few datagrams as fit
+        (DatagramBatcher); sent when the block ends, in the order written."""
+        for b in self._batchers.values():
+            b.batching = True
+        try:
+            yield
+        finally:
+            for b in self._batchers.values():
+                b.batching = False
+                b.flush()
 
     def __iter__(self) -> Iterator[Link]:
         return iter(self._links)
@@ -143,7 +206,8 @@ class LinkSet:
                 mav = link.conn.mav
                 frame = self.signing.sign(msg.pack(mav), msg.crc_extra, link.index)
                 msg._msgbuf = bytearray(frame)       # what the .tlog records
-                link.conn.write(frame)
+                batcher = self._batchers.get(link.index)
+                (batcher.write if batcher is not None else link.conn.write)(frame)
                 mav.seq = (mav.seq + 1) % 256
             else:
                 link.conn.mav.send(msg)

@@ -152,10 +152,11 @@ class MavlinkVehicle:
         now = self.clock.now()
         for link in self.links:
             self.links.read(link, self.dispatch)
-        self.mission_protocol.poll(now)
-        self._drain_events()
-        self.param_protocol.stream()
-        self.telemetry.send_due(now)
+        with self.links.batched():          # this pass's output: one datagram per UDP link
+            self.mission_protocol.poll(now)
+            self._drain_events()
+            self.param_protocol.stream()
+            self.telemetry.send_due(now)
         self.signing.poll()
         self.links.flush()
 

@@ -184,3 +184,42 @@ def test_a_failing_send_is_counted_not_raised(bench):
     bench.vehicle.service()                              # heartbeat and the first streams
     stats = bench.vehicle.links[0].stats
     assert stats.tx == 0 and stats.send_errors >= 5
+
+
+def test_batched_output_goes_out_as_one_datagram_per_udp_link():
+    """Inside LinkSet.batched() a UDP link's packets leave as one datagram (at most
+    MAX_BATCH_BYTES each), in order; outside it each packet is a datagram of its own."""
+    import socket
+    from autopilot.clock import ManualClock
+    from autopilot.links.mavlink.link import MAX_BATCH_BYTES, LinkSet, MavlinkConfig
+    from autopilot.mavlink_wire import dialect as M
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    links = LinkSet(MavlinkConfig(links=(f"udpout:127.0.0.1:{rx.getsockname()[1]}",), tlog=False),
+                    ManualClock(), None)
+    try:
+        link = links[0]
+        texts = [M.MAVLink_statustext_message(6, f"msg {i}".encode()) for i in range(3)]
+        with links.batched():
+            for msg in texts:
+                links.send(link, msg)
+        got = M.MAVLink(None).parse_buffer(rx.recv(4096))
+        assert [m.text for m in got] == ["msg 0", "msg 1", "msg 2"]
+        assert [m.get_seq() for m in got] == [0, 1, 2]
+        for msg in texts[:2]:
+            links.send(link, msg)
+        assert [len(M.MAVLink(None).parse_buffer(rx.recv(4096))) for _ in range(2)] == [1, 1]
+        many = [M.MAVLink_statustext_message(6, b"x" * 50) for _ in range(40)]   # ~2.4 kB
+        with links.batched():
+            for msg in many:
+                links.send(link, msg)
+        sizes, n = [], 0
+        while n < len(many):
+            data = rx.recv(65536)
+            sizes.append(len(data))
+            n += len(M.MAVLink(None).parse_buffer(data))
+        assert n == 40 and len(sizes) >= 2 and max(sizes) <= MAX_BATCH_BYTES
+    finally:
+        links.close()
+        rx.close()
