@@ -12,7 +12,10 @@ Definitions (docs/results.md, "Mission set"):
 - mission time: from the start until the final waypoint is passed (below); everything
   else is over the mission time;
 - turns: samples whose s lies in a planned turn (from its first to its last curvature);
-  `turn_dev_max_m` is the largest |d| there;
+  `turn_dev_max_m` is the largest |d| there; `turn_dev_settled_max_m` the largest after
+  the start-up (the first STARTUP_S, as for the straights): a mission whose first turn
+  begins at its start sails that turn with the observer and the crab angle still settling;
+
 - straights: the other samples, after the start-up (the first STARTUP_S, scored as
   `startup_dev_max_m`) and from the first time |d| < acquire_m; `straight_xte_rms_m`,
   `straight_xte_max_m`;
@@ -173,6 +176,8 @@ def track_scoring(result: RunResult, acquire_m: float | None = None
     on_straight = d[straight]
     return ({
         "turn_dev_max_m": max((x["dev_max_m"] for x in turn_devs), default=0.0),
+        "turn_dev_settled_max_m": float(np.abs(d[in_turn & settled]).max())
+        if (in_turn & settled).any() else 0.0,
         "turn_dev_per_turn": turn_devs,
         "track_dev_max_m": float(np.abs(d[mission]).max()) if mission.any() else None,
         "startup_dev_max_m": float(np.abs(d[startup]).max()) if startup.any() else None,

@@ -36,7 +36,7 @@ VARIANTS: dict[str, list[str]] = {
                                   "controller.guidance.sideslip_filter_s=30"],
     "ILOS+PID on the planned track": ["controller.guidance.law=ilos", "controller.heading.law=pid"],
 }
-KEYS = ("turn_dev_max_m", "straight_xte_rms_m", "straight_xte_max_m", "polyline_overshoot_max_m",
+KEYS = ("turn_dev_max_m", "turn_dev_settled_max_m", "straight_xte_rms_m", "straight_xte_max_m", "polyline_overshoot_max_m",
         "corner_cut_max_m", "rudder_at_limit_fraction", "mission_rudder_rms_deg", "mission_time_s")
 LIMIT_TARGET = 0.02                # rudder at its limit at most 2 % of the mission time
 
@@ -153,7 +153,7 @@ def mission_tables(rows: dict[tuple[str, str], list[dict[str, Any]]], figure: Pa
             unfitted = sum(x["planned_turns_not_fitted"] for x in r)
             cells = []
             for key in KEYS:
-                d = distribution([x[key] for x in r])
+                d = distribution([x.get(key) for x in r])   # older journals lack newer keys
                 cells.append("-" if d is None else " / ".join(_fmt(y) for y in d))
             lines.append(f"| {variant} | {len(r)} | {in_order} | {limit_ok} | {unfitted} | "
                          + " | ".join(cells) + " |")

@@ -66,13 +66,15 @@ DEFAULT: dict[str, Any] = {
         # wind: 15 s (the polyline variant used 30 s, see guidance.track below)
         "sideslip_filter_s": 15.0,
         # Turns (docs/controller.md, "Planned track"): on the paper's disturbances the wave
-        # drift moment alone takes 7-13 deg of starboard rudder on straights (up to 20), so
-        # the turns ask at most 12 deg: design radius 1432 m (6 deg on the arc), least
-        # 1074 m (8 deg; 10 deg / 16 deg peak ran starboard turns into the stop).
-        "turn_arc_rudder_deg": 6.0,
-        "turn_peak_rudder_deg": 12.0,
-        "turn_least_arc_rudder_deg": 8.0,
-        "turn_least_peak_rudder_deg": 12.0,
+        # drift moment takes 5-27 deg of starboard rudder, depending on the heading, so the
+        # turns ask at most 9 deg: design radius 1719 m (5 deg on the arc), least 1432 m
+        # (6 deg). Measured on the generated mission set (docs/results.md, "Mission set"):
+        # 12 deg peaks (arc 6 / least 8 deg, R 1432 / 1074 m) ran starboard turns into the
+        # stop on 7 of 50 missions; 9 deg peaks on none.
+        "turn_arc_rudder_deg": 5.0,
+        "turn_peak_rudder_deg": 9.0,
+        "turn_least_arc_rudder_deg": 6.0,
+        "turn_least_peak_rudder_deg": 9.0,
         # ILOS baseline (guidance.law: ilos), tuned by the scan in docs/results.md
         "ilos_lookahead_m": 600.0,
         "ilos_integral_gain": 2.5,
@@ -86,8 +88,11 @@ DEFAULT: dict[str, Any] = {
         # identified from the simulated 10/10 zigzag (`sim-bridge identify`, docs/vessels.md)
         "nomoto_gain_per_s": 0.048,
         "nomoto_time_constant_s": 92.3,
-        "kp_per_s2": 0.005,             # heading loop natural frequency sqrt(Kp) = 0.07 rad/s
-        "kd_per_s": 0.1414,             # damping 1 (2 sqrt(Kp))
+        # heading loop natural frequency sqrt(Kp) = 0.1 rad/s, damping 1 (Kd = 2 sqrt(Kp));
+        # 0.07 rad/s (Kp 0.005) before: on the mission set 0.1 follows the planned turns
+        # closer (straights p50 2.1 vs 2.4 m) with the gentler turn design above
+        "kp_per_s2": 0.01,
+        "kd_per_s": 0.2,
         "use_psi_d_rate": True,
         "psi_d_rate_filter_s": 10.0,
         "command_filter_s": 2.0,

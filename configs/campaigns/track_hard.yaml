@@ -15,6 +15,6 @@ variants:
                               controller.guidance.sideslip_filter_s=30]
   ILOS+PID on the planned track: {controller.guidance.law: ilos, controller.heading.law: pid}
 report:
-  metrics: [track.turn_dev_max_m, track.straight_xte_rms_m, track.straight_xte_max_m,
+  metrics: [track.turn_dev_max_m, track.turn_dev_settled_max_m, track.straight_xte_rms_m, track.straight_xte_max_m,
             track.polyline_overshoot_max_m, track.corner_cut_max_m, track.rudder_at_limit_fraction,
             track.mission_rudder_rms_deg, track.waypoints_passed, track.mission_time_s]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from autopilot.configio import ConfigError, parse_sets
-from hil.missions import (START_BEFORE_M, MissionSetParams, generate_mission, generate_missions,
+from hil.missions import (DURATION_SPEED_MPS, START_BEFORE_M, MissionSetParams, generate_mission, generate_missions,
                           min_nonadjacent_distance, mission_overrides, turn_angles_deg)
 from hil.scenario import load_scenario
 
@@ -84,7 +84,7 @@ def test_overrides_turn_a_scenario_into_the_mission(missions):
         assert sc.initial.heading_deg == m.initial.heading_deg
         assert sc.initial.r_deg_s == sc.initial.v_mps == 0.0
         assert sc.initial.u_mps == 7.2                          # the scenario's own speed
-        assert sc.duration_s == m.duration_s >= m.length_m / 3.6
+        assert sc.duration_s == m.duration_s >= m.length_m / DURATION_SPEED_MPS
     sc = load_scenario(PRED, parse_sets(mission_overrides(missions[0], with_duration=False)))
     assert sc.duration_s == 4500.0
 

@@ -46,7 +46,7 @@ def test_sailing_the_planned_track_scores_zero_deviation_and_the_planned_corner_
     m = track_score(res)
     assert m["turn_dev_max_m"] == pytest.approx(0.0, abs=0.05)
     assert m["straight_xte_rms_m"] == pytest.approx(0.0, abs=0.05)
-    assert m["polyline_overshoot_max_m"] == 0.0
+    assert m["polyline_overshoot_max_m"] == pytest.approx(0.0, abs=1e-6)   # round-off only
     assert m["waypoints_passed"] == 2 and m["passed_in_order"]
     # the mission ends on the final waypoint's normal line: at the track's end_s, 7 m/s
     assert m["mission_time_s"] == pytest.approx(math.ceil(track.end_s_m / 7.0), abs=1.0)
@@ -156,3 +156,26 @@ def test_paper_overshoot_on_a_planned_track_is_not_the_next_corners_planned_cut(
     polyline = controller_config({"guidance": {"track": "polyline"}})
     legacy = score(RunResult(res.scenario, polyline, tr, 1.0, 3, True, 189.0, 0.0))
     assert legacy["overshoot_metric"] == "active leg" and legacy["max_overshoot_m"] > 50.0
+
+
+def test_turn_deviation_after_the_start_up_leaves_out_only_the_first_seconds():
+    res, track = run_along()
+    (turn,) = track.turns
+
+    def off(s: float) -> float:        # 40 m off in the turn's first 70 m, 5 m in the rest
+        if turn.start_s_m <= s <= turn.start_s_m + 70.0:
+            return 40.0
+        return 5.0 if turn.start_s_m < s <= turn.end_s_m else 0.0
+
+    res, _ = run_along(off)
+    t_turn0 = turn.start_s_m / 7.0
+    assert t_turn0 + 10.0 > STARTUP_S               # as sailed, the turn begins after the start-up
+    m = track_score(res)
+    assert m["turn_dev_max_m"] == pytest.approx(40.0, abs=0.05)
+    assert m["turn_dev_settled_max_m"] == pytest.approx(40.0, abs=0.05)
+    # the same samples on a clock running twice as fast: the 40 m now lie in the start-up
+    res.track["t_s"] = res.track["t_s"] * 0.5
+    assert 0.5 * (t_turn0 + 10.0) < STARTUP_S
+    m = track_score(res)
+    assert m["turn_dev_max_m"] == pytest.approx(40.0, abs=0.05)
+    assert m["turn_dev_settled_max_m"] == pytest.approx(5.0, abs=0.05)
