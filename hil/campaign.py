@@ -29,7 +29,7 @@ import json
 import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Sequence
 
 import numpy as np
 import yaml
@@ -302,3 +302,34 @@ def plan_campaign(path: str | Path, extra_sets: list[str] | None = None,
             runs.append(PlannedRun(RunTask(key, scenario, sets), i, name, values, cmd))
     return CampaignPlan(spec.name or p.stem, str(p), scenario, tuple(variants),
                         tuple(a.key for a in axes), tuple(runs), tuple(spec.report.metrics))
+
+
+def select_runs(plan: CampaignPlan, missions: Sequence[int] | None = None,
+                variants: Sequence[str] | None = None) -> CampaignPlan:
+    """The plan with only the runs of these missions (axis `mission`) and variants.
+
+    For scans and reruns of a part of a campaign (`hil campaign --missions 3,15
+    --variants 'new default'`): the runs keep their keys, so a later run of the whole
+    campaign into the same folder skips them.
+    Raises:
+        ConfigError: a mission or variant the plan does not have.
+    """
+    runs = plan.runs
+    if missions is not None:
+        if MISSION_AXIS not in plan.axis_keys:
+            raise ConfigError(f"{plan.source}: --missions: the campaign has no missions: section")
+        have = {dict(r.axes)[MISSION_AXIS] for r in runs}
+        missing = sorted(set(missions) - have)
+        if missing:
+            raise ConfigError(f"{plan.source}: --missions: no mission {missing} (0..{max(have)})")
+        wanted = set(missions)
+        runs = tuple(r for r in runs if dict(r.axes)[MISSION_AXIS] in wanted)
+    names = plan.variants
+    if variants is not None:
+        unknown = [v for v in variants if v not in plan.variants]
+        if unknown:
+            raise ConfigError(f"{plan.source}: --variants: no variant {unknown} (have {list(plan.variants)})")
+        names = tuple(v for v in plan.variants if v in set(variants))
+        runs = tuple(r for r in runs if r.variant in set(variants))
+    return CampaignPlan(plan.name, plan.source, plan.scenario, names, plan.axis_keys, runs,
+                        plan.report_metrics)

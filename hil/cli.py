@@ -155,6 +155,17 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from hil.campaign_runner import run_campaign
 
     plan = plan_campaign(args.campaign, args.set, args.out)
+    if args.missions is not None or args.variants is not None:
+        from hil.campaign import select_runs
+
+        missions = None
+        if args.missions is not None:
+            try:
+                missions = [int(x) for x in args.missions.split(",") if x.strip()]
+            except ValueError:
+                raise ConfigError(f"--missions {args.missions!r}: expected indices like 0,3,15")
+        variants = None if args.variants is None else [v.strip() for v in args.variants.split(",")]
+        plan = select_runs(plan, missions, variants)
     if args.dry_run:
         from hil.scenario import load_scenario
 
@@ -233,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override for every run (after mission overrides, before axes and "
                         "variants)")
+    k.add_argument("--missions", default=None, metavar="I,J,...",
+                   help="only these missions of the campaign's mission set (indices), e.g. for a scan")
+    k.add_argument("--variants", default=None, metavar="NAME,NAME",
+                   help="only these variants (names as in the campaign file)")
     k.add_argument("--dry-run", action="store_true",
                    help="list the runs and their rerun commands, check each scenario loads")
     k.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -324,3 +324,29 @@ def test_a_campaign_runs_on_a_dask_cluster_started_as_docs_campaigns_md_shows(tm
     rows = read_rows(tmp_path / "remote")
     assert _comparable(rows) == _comparable(read_rows(tmp_path / "inline"))
     assert len({r["worker"] for r in rows}) == 2          # both worker processes took runs
+
+
+def test_a_part_of_a_campaign_keeps_its_runs_keys_and_refuses_unknown_names():
+    from hil.campaign import select_runs
+
+    plan = plan_campaign(SMOKE)
+    part = select_runs(plan, missions=[1, 4], variants=["n0"])
+    assert part.variants == ("n0",)
+    assert sorted(dict(r.axes)["mission"] for r in part.runs) == [1, 4]
+    assert {r.variant for r in part.runs} == {"n0"}
+    whole = {r.key: r for r in plan.runs}
+    assert all(whole[r.key] == r for r in part.runs)       # the same runs, the same keys
+    assert len(select_runs(plan, missions=[0]).runs) == 2  # both variants of mission 0
+    with pytest.raises(ConfigError, match="no mission"):
+        select_runs(plan, missions=[99])
+    with pytest.raises(ConfigError, match="no variant"):
+        select_runs(plan, variants=["nope"])
+
+
+def test_campaign_command_line_runs_only_the_missions_asked(tmp_path):
+    out = tmp_path / "part"
+    rc = hil_main(["campaign", str(SMOKE), "--out", str(out), "--scheduler", "inline",
+                   "--no-progress", "--missions", "2", "--variants", "default", "--set", SHORT[0]])
+    assert rc == 0
+    rows = read_rows(out)
+    assert len(rows) == 1 and rows[0]["variant"] == "default"
