@@ -171,7 +171,7 @@ def test_a_long_gap_reseeds_the_mode_at_the_applied_rudder(rig):
     rig.start_rtl()
     task, controller = rig.part.task, rig.part.controller
     lim = rig.cfg.controller.rudder
-    assert rig.part.rudder.command_rad > math.radians(5.0)     # well into the turn
+    assert abs(rig.part.rudder.command_rad) > math.radians(5.0)  # well into the turn (either way)
     rig.tick(0.9 * MAX_CONTROL_GAP_S)                          # a short stall: no re-seed
     assert task.stats.gaps == 0
     # the process stops for 5 s; meanwhile the boat has turned (heading and rate change)
@@ -182,7 +182,7 @@ def test_a_long_gap_reseeds_the_mode_at_the_applied_rudder(rig):
     assert task.stats.max_dt_s == pytest.approx(5.1)
     est, gains = controller.heading.observer.estimate, controller.heading.observer.gains
     applied = rig.part.rudder.feedback_rad                     # what the step saw
-    assert applied is not None and applied > math.radians(5.0)
+    assert applied is not None and abs(applied) > math.radians(5.0)
     assert est.heading_rad == pytest.approx(0.4, abs=1e-6)     # seeded from the measurement
     assert est.yaw_rate_rad_s == pytest.approx(0.01, abs=1e-6)
     # f_hat at the steady state of the Nomoto model with the rudder applied now (eso.py)
@@ -213,7 +213,7 @@ def test_a_position_outage_longer_than_the_limit_reseeds_when_it_ends(rig):
 def test_a_control_fault_goes_to_hold_and_amidships(rig):
     rig.start_rtl()
     controller = rig.part.controller
-    assert rig.part.rudder.command_rad > math.radians(5.0)
+    assert abs(rig.part.rudder.command_rad) > math.radians(5.0)   # turning (either way)
 
     def broken(*args, **kw):
         raise ZeroDivisionError("injected controller bug")
