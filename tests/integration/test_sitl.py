@@ -29,8 +29,9 @@ pytestmark = pytest.mark.timeout(420)      # a lockstep run is load-independent 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "configs" / "scenarios" / "paper_prediction.yaml"
 TWO_LEGS = [("waypoints", [[0.0, 0.0], [1000.0, 0.0], [3000.0, 2000.0]]), ("duration_s", 900.0)]
-# a short two-leg mission for the lockstep comparison (~300 s of ship time)
-SHORT = [("waypoints", [[0.0, 0.0], [600.0, 0.0], [1400.0, 800.0]]), ("duration_s", 600.0)]
+# a short two-leg mission for the lockstep comparison (finish at ~565 s, then after_finish_s;
+# 700 s leaves room for the turn design of the default preset, 1719 m turns since 2026-12-22)
+SHORT = [("waypoints", [[0.0, 0.0], [600.0, 0.0], [1400.0, 800.0]]), ("duration_s", 700.0)]
 SPEED = 15.0
 AUTOPILOT_NODE_ID = 10
 
@@ -116,8 +117,9 @@ def test_boat_follows_the_mission(runs):
     finish = result.sitl["finish_t_s"]
     assert t[-1] == pytest.approx(finish + result.scenario.after_finish_s, abs=0.3)
     # the finish (the final waypoint's normal line crossed) is the same instant within a few
-    # control steps: measured 543.5 vs 544.1 s after the planned-track scoring merge
-    assert m["sim_time_s"] == pytest.approx(lock["sim_time_s"], abs=1.0)
+    # seconds: measured 543.5 vs 544.1 s after the planned-track scoring merge (design then
+    # 1432 m), 563.2 vs 564.7 s with the 1719 m design and 0.1 rad/s heading loop (2026-12-22)
+    assert m["sim_time_s"] == pytest.approx(lock["sim_time_s"], abs=2.5)
 
 
 def test_rudder_over_can_never_beyond_35_deg(runs):
@@ -154,7 +156,12 @@ def test_each_sample_gets_the_command_computed_from_it(runs):
     ("xte_max_m", 0.02),
     ("rudder_rms_deg", 0.01),
     ("teef", 0.05),
-    ("teer", 0.10),
+    # TEER: r_hat reaches the harness as telemetry at 50 Hz of wall time, interpolated onto
+    # the simulator's samples; with the 0.1 rad/s heading loop of the default (2026-12-22)
+    # that sampling alone takes mean |r_hat - r| from 0.0089 to 0.0134 deg/s (+52 %, the
+    # same without the link changes of that day), while the rudder and the track agree
+    # within the bounds above: a measurement limit (docs/sitl.md), not the control
+    ("teer", 0.60),
     ("track.turn_dev_max_m", 0.02),    # the planned track's scores (hil.track_metrics)
     ("track.corner_cut_max_m", 0.02),
 ])
