@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 from autopilot.configio import ConfigError
 
@@ -27,11 +28,15 @@ class ServoLimits:
         if not 0.0 < self.rate_max_deg_s <= 100.0:
             raise ConfigError(f"rate_max_deg_s={self.rate_max_deg_s}: expected (0, 100]")
 
-    @property
+    # cached: the controller's rudder shaper and the simulated servo read these at every
+    # step. functools.cached_property stores into the instance's __dict__ (a frozen
+    # dataclass allows that), so later reads are plain attribute reads; not fields, so
+    # eq, hash, repr and asdict see only the degrees.
+    @cached_property
     def angle_max_rad(self) -> float:
         return math.radians(self.angle_max_deg)
 
-    @property
+    @cached_property
     def rate_max_rad_s(self) -> float:
         return math.radians(self.rate_max_deg_s)
 

@@ -22,17 +22,6 @@ class RudderServo:
         self.angle_rad = max(-limits.angle_max_rad, min(limits.angle_max_rad, angle_rad))
         self.command_rad = self.angle_rad
 
-    @property
-    def limits(self) -> ServoLimits:
-        return self._limits
-
-    @limits.setter
-    def limits(self, limits: ServoLimits) -> None:
-        # the limits in radians, converted once here (ServoLimits converts at every read)
-        self._limits = limits
-        self._angle_max = limits.angle_max_rad
-        self._rate_max = limits.rate_max_rad_s
-
     def command(self, command_rad: float) -> None:
         """Set a new demand [rad]; non-finite demands are ignored (the servo keeps its last)."""
         if math.isfinite(command_rad):
@@ -41,7 +30,7 @@ class RudderServo:
     def step(self, dt: float) -> float:
         """Advance by dt [s] and return the new actual angle [rad]."""
         self.angle_rad = rate_limited_step(self.angle_rad, self.command_rad,
-                                           self._angle_max, self._rate_max, dt)
+                                           self.limits.angle_max_rad, self.limits.rate_max_rad_s, dt)
         return self.angle_rad
 
     def ramp(self, dt: float) -> tuple[float, float]:

@@ -42,22 +42,11 @@ class _RudderShaper:
         self.filtered_rad = 0.0
         self.last_cmd_rad = 0.0
 
-    @property
-    def limits(self) -> ServoLimits:
-        return self._limits
-
-    @limits.setter
-    def limits(self, limits: ServoLimits) -> None:
-        # the limits in radians, converted once here (ServoLimits converts at every read)
-        self._limits = limits
-        self._angle_max = limits.angle_max_rad
-        self._rate_max = limits.rate_max_rad_s
-
     def reset(self, rudder_rad: float) -> None:
         self.filtered_rad = self.last_cmd_rad = rudder_rad
 
     def shape(self, demand_rad: float, dt: float) -> tuple[float, bool]:
-        a_max = self._angle_max
+        a_max = self.limits.angle_max_rad
         if self.filter_s > 0.0:
             # anti-windup: the filter state never leaves the angle limits, so coming out
             # of saturation does not first have to unwind a demand beyond the stop
@@ -68,7 +57,7 @@ class _RudderShaper:
         else:
             demand = clamp(demand_rad, -4.0 * a_max, 4.0 * a_max)
             saturated_by_angle = False
-        cmd = rate_limited_step(self.last_cmd_rad, demand, a_max, self._rate_max, dt)
+        cmd = rate_limited_step(self.last_cmd_rad, demand, a_max, self.limits.rate_max_rad_s, dt)
         at_stop = saturated_by_angle and abs(cmd) >= a_max - 1e-9
         saturated = abs(cmd - demand) > 1e-9 or at_stop
         self.last_cmd_rad = cmd
