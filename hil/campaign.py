@@ -329,7 +329,8 @@ def select_runs(plan: CampaignPlan, missions: Sequence[int] | None = None,
         unknown = [v for v in variants if v not in plan.variants]
         if unknown:
             raise ConfigError(f"{plan.source}: --variants: no variant {unknown} (have {list(plan.variants)})")
-        names = tuple(v for v in plan.variants if v in set(variants))
-        runs = tuple(r for r in runs if r.variant in set(variants))
+        chosen = set(variants)
+        names = tuple(v for v in plan.variants if v in chosen)
+        runs = tuple(r for r in runs if r.variant in chosen)
     return CampaignPlan(plan.name, plan.source, plan.scenario, names, plan.axis_keys, runs,
                         plan.report_metrics)
