@@ -82,6 +82,8 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec("ADRC_DIST_COMP", "controller.heading.disturbance_compensation", is_int=True,
               doc="Eq.24 subtract f_hat, 0/1"),
     ParamSpec("ADRC_CMD_TC", "controller.heading.command_filter_s", doc="rudder demand filter [s]"),
+    ParamSpec("ADRC_TD_RUD", "controller.heading.reference_rudder_deg",
+              doc="arranged transient: rudder for its yaw acceleration [deg] (0 = off)"),
     ParamSpec("PID_KP", "controller.heading.pid_kp", doc="PID baseline kp"),
     ParamSpec("PID_KI", "controller.heading.pid_ki_per_s", doc="PID baseline ki [1/s]"),
     ParamSpec("PID_KD", "controller.heading.pid_kd_s", doc="PID baseline kd [s]"),

@@ -35,7 +35,8 @@ VARIANTS: dict[str, list[str]] = {
                                   "controller.guidance.weight_future=0.1",
                                   "controller.guidance.sideslip_filter_s=30",
                                   "controller.heading.kp_per_s2=0.005",
-                                  "controller.heading.kd_per_s=0.1414"],
+                                  "controller.heading.kd_per_s=0.1414",
+                                  "controller.heading.reference_rudder_deg=0"],
     "ILOS+PID on the planned track": ["controller.guidance.law=ilos", "controller.heading.law=pid"],
 }
 KEYS = ("turn_dev_max_m", "turn_dev_settled_max_m", "straight_xte_rms_m", "straight_xte_max_m", "polyline_overshoot_max_m",

@@ -33,12 +33,12 @@ from hil.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = [("controller.guidance.law", "ilos"), ("controller.heading.law", "pid")]
-# The default preset as it was before the planned track: the polyline, Q = 0.1, 30 s filter
-# the default as it was before the planned track: the polyline, Q = 0.1, a 30 s sideslip
-# filter and the 0.07 rad/s heading loop (Kp 0.005, Kd 0.1414; the planned default has 0.1)
+# The default preset as it was before the planned track: the polyline, Q = 0.1, a 30 s
+# sideslip filter, the 0.07 rad/s heading loop (Kp 0.005, Kd 0.1414; the planned default has
+# 0.1) and Eq. 23 on psi_d itself (no arranged transient)
 POLYLINE = [("controller.guidance.track", "polyline"), ("controller.guidance.weight_future", 0.1),
             ("controller.guidance.sideslip_filter_s", 30.0), ("controller.heading.kp_per_s2", 0.005),
-            ("controller.heading.kd_per_s", 0.1414)]
+            ("controller.heading.kd_per_s", 0.1414), ("controller.heading.reference_rudder_deg", 0.0)]
 PAPER_OBSERVER = [("controller.heading.observer_bandwidth_rad_s", None),
                   ("controller.heading.k1_per_s", 1.2), ("controller.heading.k2_per_s2", 0.48),
                   ("controller.heading.k3_per_s3", 0.64),

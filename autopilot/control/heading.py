@@ -33,6 +33,60 @@ def eso_gains(params: HeadingParams, sample_s: float) -> EsoGains:
     return EsoGains(k1, k2, k3, params.b0_per_s2, params.nomoto_time_constant_s, power, zone)
 
 
+def fhan(x1: float, x2: float, r: float, h: float) -> float:
+    """Han's discrete time-optimal synthesis function (Han 2009, IEEE TIE 56(3), Eq. 7).
+
+    The acceleration (at most r) that brings the error x1 with rate x2 to rest at 0 in the
+    least time of a double integrator sampled at h, linear near the end (no chattering).
+    """
+    d = r * h
+    d0 = h * d
+    y = x1 + h * x2
+    if abs(y) > d0:
+        a = x2 + 0.5 * (math.sqrt(d * d + 8.0 * r * abs(y)) - d) * math.copysign(1.0, y)
+    else:
+        a = x2 + y / h
+    if abs(a) > d:
+        return -r * math.copysign(1.0, a)
+    return -r * a / d
+
+
+class TransientProfile:
+    """The arranged transient of ADRC: a reference heading, rate and acceleration.
+
+    A tracking differentiator (Han's TD) in the coordinates of the planned motion: the
+    reference follows psi_d with the planned turn's r_d, r_d' fed through, and the rest (the
+    guidance's correction, a start step) at most at `accel_rad_s2`.
+    """
+
+    def __init__(self, accel_rad_s2: float, filter_s: float) -> None:
+        self.accel = accel_rad_s2
+        self.filter_s = filter_s
+        self.heading_rad = 0.0
+        self.rate_rad_s = 0.0
+
+    def reset(self, heading_rad: float, rate_rad_s: float) -> None:
+        self.heading_rad = heading_rad
+        self.rate_rad_s = rate_rad_s
+
+    def step(self, psi_d_rad: float, rate_ff: float, accel_ff: float, dt: float) -> tuple[float, float, float]:
+        """Advance by dt toward psi_d; returns (heading, rate, acceleration) of the reference.
+
+        A non-finite input holds the reference where it is (it never enters the state).
+        """
+        if not math.isfinite(psi_d_rad):
+            psi_d_rad = self.heading_rad
+        if not (math.isfinite(rate_ff) and math.isfinite(accel_ff)):
+            rate_ff = accel_ff = 0.0
+        # the reference moves to this sample's time on its rate, then is steered toward
+        # this sample's psi_d (a planned motion that matches the feed-forward stays exact)
+        self.heading_rad = wrap_pi(self.heading_rad + dt * self.rate_rad_s)
+        z1 = wrap_pi(self.heading_rad - psi_d_rad)
+        accel = accel_ff + fhan(z1, self.rate_rad_s - rate_ff, self.accel, self.filter_s)
+        self.rate_rad_s += dt * accel
+        return self.heading_rad, self.rate_rad_s, accel
+
+
 class _RudderShaper:
     """Low-pass, then angle and rate limit a rudder demand (shared by both laws)."""
 
@@ -86,10 +140,15 @@ class AdrcHeadingController:
         self._shaper = _RudderShaper(limits, params.command_filter_s)
         self._psi_d_prev: float | None = None
         self._psi_d_rate = 0.0
+        self._profile = (TransientProfile(params.b0_per_s2 * math.radians(params.reference_rudder_deg),
+                                          params.reference_filter_s)
+                         if params.reference_rudder_deg > 0.0 else None)
 
     def reset(self, heading_rad: float, yaw_rate_rad_s: float, rudder_rad: float) -> None:
         """Bumpless re-seed: observer from the measurement, filters at the present rudder."""
         self.observer.reset(heading_rad, yaw_rate_rad_s, rudder_rad)
+        if self._profile is not None:
+            self._profile.reset(heading_rad, yaw_rate_rad_s)
         self._shaper.reset(rudder_rad)
         self._psi_d_prev = None
         self._psi_d_rate = 0.0
@@ -117,6 +176,16 @@ class AdrcHeadingController:
         est = self.observer.update(heading_meas_rad, rudder_applied_rad, dt)
         if not p.turn_feedforward:
             rate_ff_rad_s = accel_ff_rad_s2 = 0.0
+        if self._profile is not None:
+            # the law on the arranged transient: u1 = r_ref' + r_ref / T + PD (design model)
+            psi_ref, r_ref, a_ref = self._profile.step(psi_d_rad, rate_ff_rad_s, accel_ff_rad_s2, dt)
+            e = wrap_pi(est.heading_rad - psi_ref)
+            u1 = (-p.kp_per_s2 * e - p.kd_per_s * (est.yaw_rate_rad_s - r_ref)
+                  + a_ref + r_ref / p.nomoto_time_constant_s)
+            if p.disturbance_compensation:
+                u1 -= est.disturbance_rad_s2
+            cmd, sat = self._shaper.shape(u1 / p.b0_per_s2, dt)
+            return HeadingOutput(cmd, est.yaw_rate_rad_s, est.disturbance_rad_s2, sat)
         if p.use_psi_d_rate and self._psi_d_prev is not None and dt > 0.0:
             raw = wrap_pi(psi_d_rad - self._psi_d_prev) / dt - rate_ff_rad_s
             a = 1.0 if p.psi_d_rate_filter_s <= 0.0 else min(dt / p.psi_d_rate_filter_s, 1.0)

@@ -37,6 +37,14 @@ class HeadingParams:
     # r_d' = U^2 kappa' into Eq. 23 (psi_d' terms) plus the design model's rudder for
     # them, (T r_d' + r_d) / K (ADRC: u1 += r_d' + r_d/T). No effect on a polyline.
     turn_feedforward: bool = True
+    # Arranged transient (Han's tracking differentiator, the TD of ADRC): the PD law follows
+    # a reference heading that moves toward psi_d at most at the yaw acceleration this much
+    # rudder gives in the design model, b0 * reference_rudder_deg, on top of the planned
+    # turn's own r_d, r_d' (fed through). A step in psi_d (a start off the track, a start
+    # inside a turn, a go-to) then asks for a turn the ship can make, not the stop.
+    # 0 = off: Eq. 23 on psi_d and its filtered derivative, as the paper.
+    reference_rudder_deg: float = 0.0
+    reference_filter_s: float = 1.0           # h0 of fhan: its linear zone (smoothing) [s]
     # PID baseline: delta = -(kp e + ki int e + kd r) [rad of rudder per rad, rad s, rad/s]
     pid_kp: float = 2.0
     pid_ki_per_s: float = 0.01
@@ -57,6 +65,8 @@ class HeadingParams:
             raise ConfigError("kp_per_s2 and kd_per_s must be >= 0")
         if self.psi_d_rate_filter_s < 0.0 or self.command_filter_s < 0.0:
             raise ConfigError("filter time constants must be >= 0")
+        if self.reference_rudder_deg < 0.0 or self.reference_filter_s <= 0.0:
+            raise ConfigError("reference_rudder_deg must be >= 0 (0 = off), reference_filter_s > 0")
         if min(self.pid_kp, self.pid_ki_per_s, self.pid_kd_s) < 0.0:
             raise ConfigError("PID gains must be >= 0")
 

@@ -96,6 +96,15 @@ DEFAULT: dict[str, Any] = {
         "use_psi_d_rate": True,
         "psi_d_rate_filter_s": 10.0,
         "command_filter_s": 2.0,
+        # Arranged transient (ADRC's TD): the PD law follows a reference that reaches psi_d
+        # with at most the yaw acceleration of 20 deg of rudder in the design model, on top
+        # of the planned turn (fed through), so a start off the track, a start inside a
+        # turn or a go-to's first turn ask for a turn the ship can make instead of the stop.
+        # Chosen by a scan on 20 missions of seed 2 (configs/campaigns/tune_transient_*.yaml,
+        # docs/results.md "Tuning" step 6): 10-30 deg; 20 gave the lowest deviation in turns
+        # after the start-up with straights p50 1.8 m; 30 costs a metre on straights.
+        "reference_rudder_deg": 20.0,
+        "reference_filter_s": 1.0,
         # PID baseline (heading.law: pid): pole placement on the identified Nomoto model,
         # natural frequency 0.07 rad/s, damping 1, integral time 60 s (docs/results.md)
         "pid_kp": 9.42,

@@ -13,7 +13,7 @@ variants:
   new default n=0: [controller.guidance.prediction_steps=0]
   polyline default (before): [controller.guidance.track=polyline, controller.guidance.weight_future=0.1,
                               controller.guidance.sideslip_filter_s=30, controller.heading.kp_per_s2=0.005,
-                              controller.heading.kd_per_s=0.1414]
+                              controller.heading.kd_per_s=0.1414, controller.heading.reference_rudder_deg=0]
   ILOS+PID on the planned track: {controller.guidance.law: ilos, controller.heading.law: pid}
 report:
   metrics: [track.turn_dev_max_m, track.turn_dev_settled_max_m, track.straight_xte_rms_m, track.straight_xte_max_m,

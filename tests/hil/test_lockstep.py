@@ -17,7 +17,7 @@ PRED = ROOT / "configs/scenarios/paper_prediction.yaml"
 # "today's polyline default"); the planned default is checked in tests/hil/test_track_metrics.py
 POLYLINE = [("controller.guidance.track", "polyline"), ("controller.guidance.weight_future", 0.1),
             ("controller.guidance.sideslip_filter_s", 30.0), ("controller.heading.kp_per_s2", 0.005),
-            ("controller.heading.kd_per_s", 0.1414)]
+            ("controller.heading.kd_per_s", 0.1414), ("controller.heading.reference_rudder_deg", 0.0)]
 
 
 @pytest.fixture(scope="module")

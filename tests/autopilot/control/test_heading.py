@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from autopilot.configio import ConfigError
-from autopilot.control.heading import AdrcHeadingController, PidHeadingController
+from autopilot.control.heading import AdrcHeadingController, PidHeadingController, TransientProfile, fhan
 from autopilot.control.params import HeadingParams
 from autopilot.control.path_controller import PathController, controller_config
 from autopilot.types import NavState, ServoLimits, Waypoint
@@ -183,3 +183,53 @@ def test_rudder_shaper_follows_new_limits():
     assert math.degrees(cmd) == pytest.approx(6.0) and sat
     cmd, _ = shaper.shape(math.radians(-30.0), 1.0)
     assert math.degrees(cmd) == pytest.approx(4.0)
+
+
+def test_fhan_brings_a_double_integrator_to_rest_in_about_the_least_time():
+    # a 0.1 rad error from rest, at most r of acceleration: the time-optimal transfer takes
+    # 2 sqrt(x / r); Han's discrete synthesis gets there within a few samples of it
+    r, h = 1e-4, 0.1
+    x1, x2, t, peak = 0.1, 0.0, 0.0, 0.0
+    while t < 200.0 and not (abs(x1) < 1e-6 and abs(x2) < 1e-7):
+        a = fhan(x1, x2, r, h)
+        peak = max(peak, abs(a))
+        x1, x2, t = x1 + h * x2, x2 + h * a, t + h
+    assert t == pytest.approx(2.0 * math.sqrt(0.1 / r), abs=1.0)
+    assert peak <= r + 1e-15
+
+
+def test_transient_profile_passes_a_planned_turn_through_unchanged():
+    # psi_d a steady turn whose rate and acceleration are the feed-forward: the reference
+    # starts on it and stays on it (the limit only acts on what was not planned)
+    prof = TransientProfile(1e-5, 1.0)
+    rate = math.radians(0.25)
+    prof.reset(0.3, rate)
+    for k in range(1, 3001):
+        psi_ref, r_ref, _ = prof.step(0.3 + rate * k * 0.1, rate, 0.0, 0.1)
+    assert psi_ref == pytest.approx(0.3 + rate * 300.0, abs=1e-9)
+    assert r_ref == pytest.approx(rate, abs=1e-12)
+
+
+def test_transient_profile_holds_on_a_non_finite_setpoint():
+    prof = TransientProfile(1e-4, 1.0)
+    prof.reset(0.5, 0.0)
+    for bad in (float("nan"), float("inf")):
+        psi_ref, r_ref, a_ref = prof.step(bad, 0.0, 0.0, 0.1)
+        assert (psi_ref, r_ref, a_ref) == (0.5, 0.0, 0.0)
+
+
+def test_arranged_transient_takes_a_heading_step_with_the_rudder_it_is_given():
+    # a 20 deg step asks Kp e / b0 of rudder, far beyond the stop; on the arranged transient
+    # the law asks the reference rudder (10 deg) for the yaw acceleration plus the design
+    # model's steady rudder r / K for the reference's peak rate sqrt(step * b0 * 10 deg),
+    # and settles without overshoot
+    peak_rate = math.sqrt(math.radians(20.0) * K_PER_S / T_S * math.radians(10.0))
+    bound_deg = 10.0 + math.degrees(peak_rate / K_PER_S)
+    plain = AdrcHeadingController(tuned_params(command_filter_s=0.0), LIM, 0.1)
+    shaped = AdrcHeadingController(tuned_params(command_filter_s=0.0, reference_rudder_deg=10.0), LIM, 0.1)
+    cmd_p, _, _ = run_heading(plain, 20.0, 600.0)
+    cmd_s, psi_s, _ = run_heading(shaped, 20.0, 600.0)
+    assert np.abs(cmd_p).max() == pytest.approx(35.0)
+    assert bound_deg < 20.0 and np.abs(cmd_s).max() < bound_deg + 1.0
+    assert psi_s[-1] == pytest.approx(20.0, abs=0.2)
+    assert psi_s.max() < 20.5
