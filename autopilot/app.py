@@ -39,6 +39,7 @@ from autopilot.clock import Clock, MonotonicClock, SimFollowerClock
 from autopilot.config import AutopilotConfig, config_from_mapping
 from autopilot.configio import ConfigError, load_yaml, parse_sets, replace_dotted
 from autopilot.control.path_controller import PathController
+from autopilot.control_log import ControlLog
 from autopilot.failsafe import Failsafes, FaultSource
 from autopilot.guard import Notifier, previous_crashes, run_guarded
 from autopilot.links.can_bus import CanBusError, open_bus
@@ -176,6 +177,8 @@ class Autopilot:
         self.control_task.after_step = self.notifier.keep_alive   # a loop that stops stepping is restarted
         if cfg.can_servo.command_timing == "on_step":             # lockstep SITL (docs/sitl.md)
             self.control_task.before_step = self.can_servo
+        if cfg.control_log:                                       # autopilot/control_log.py
+            self.control_task.control_log = ControlLog(cfg.control_log_path)
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
         self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,
@@ -316,7 +319,10 @@ class Autopilot:
                 self.wall.sleep_until(self.wall.now() + 0.02)
         except Exception:   # noqa: BLE001  (closing must go on whatever happened)
             log.exception("rudder amidships at shutdown")
-        for close in (self.vehicle.close, self.nav.close, self.servo.close, self.notifier.close):
+        closers = [self.vehicle.close, self.nav.close, self.servo.close, self.notifier.close]
+        if self.control_task.control_log is not None:
+            closers.append(self.control_task.control_log.close)
+        for close in closers:
             try:
                 close()
             except Exception:   # noqa: BLE001

@@ -11,7 +11,8 @@
     failsafe:   what the failsafes do                        (autopilot.failsafe)
     state_dir:  mission, parameter and signing-timestamp files (relative paths: to the
                 working directory)
-    logs_dir:   .tlog files
+    logs_dir:   .tlog files (and control.csv)
+    control_log: one CSV row per control step in logs_dir/control.csv (autopilot.control_log)
 
 An unknown key anywhere is an error naming the file and the key; a missing key takes
 the default. No environment variables, no home-directory files.
@@ -60,6 +61,11 @@ class AutopilotConfig:
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     state_dir: str = "state"
     logs_dir: str = "logs"
+    control_log: bool = False
+
+    @property
+    def control_log_path(self) -> Path:
+        return Path(self.logs_dir) / "control.csv"
 
     @property
     def mission_path(self) -> Path:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Callable, Protocol, Sequence
 
 from autopilot.clock import Clock
+from autopilot.control_log import ControlLog
 from autopilot.failsafe import Failsafes
 from autopilot.modes.base import HOLD, SEV_CRITICAL, SEV_WARNING
 from autopilot.modes.manager import ModeManager
@@ -303,6 +304,7 @@ class ControlTask:
         # e.g. lockstep SITL: read the servo's newest Status first, so the step uses the
         # rudder of its own sample's instant (docs/sitl.md)
         self.before_step: Callable[[], None] | None = None
+        self.control_log: ControlLog | None = None   # autopilot.control_log, when configured
         self._last_s: float | None = None       # clock time of the previous step
         self._last_nav_s: float | None = None   # clock time of the previous step with a position
 
@@ -312,7 +314,9 @@ class ControlTask:
             self.before_step()
         now = self.clock.now()
         st = self.stats
-        dt = 0.0
+        # the first step integrates one period, as every later one on time (and as the
+        # lockstep runner's first step: the same command for the same sample, docs/sitl.md)
+        dt = self.period_s
         if self._last_s is not None:
             dt = now - self._last_s
             st.steps += 1
@@ -348,6 +352,8 @@ class ControlTask:
         lim = self.rudder.angle_max_rad
         self.rudder.command_rad = clamp(angle, -lim, lim)
         self.servo.command(self.rudder.command_rad)
+        if self.control_log is not None:
+            self.control_log.record(now, manager.mode.name, manager.last_output, self.rudder.command_rad)
         if self.after_step is not None:
             self.after_step()
         return self.rudder.command_rad

@@ -42,12 +42,16 @@ def cross_track_m(north: np.ndarray, east: np.ndarray, a: tuple[float, float],
 
 
 def merge_track(truth: dict[str, np.ndarray], tel: Telemetry, scenario: Scenario,
-                cfg: ControllerConfig) -> tuple[dict[str, np.ndarray], float]:
+                cfg: ControllerConfig, control: dict[str, list] | None = None
+                ) -> tuple[dict[str, np.ndarray], float]:
     """The track (TRACK_COLUMNS) on the truth's times, and the rate-limited fraction.
 
     Args:
         truth: read_truth's arrays (cut to the scored span). tel: the run's record.
         scenario: the scenario (waypoints). cfg: the controller's config (K, T, limits).
+        control: the autopilot's control log (autopilot.control_log.read_control_log): when
+            it has rows, psi_d, r_hat and f_hat come from it, one value per control step,
+            instead of the NAMED_VALUE_FLOAT telemetry sampled at its stream rate.
 
     Controller values are interpolated linearly between telemetry samples (held before
     the first and after the last); the cross-track error only between samples of the same
@@ -56,18 +60,27 @@ def merge_track(truth: dict[str, np.ndarray], tel: Telemetry, scenario: Scenario
     """
     t = truth["t_s"]
     n = len(t)
-    if not tel.nvf:
-        raise SitlError("no NAMED_VALUE_FLOAT telemetry recorded (controller never ran?)")
-    tv = np.array(sorted(tel.nvf))
-    vals = [tel.nvf[x] for x in tv]
+    if control is not None and control["t_s"]:
+        # the control log's stamps are the control clock's, as time_boot_ms
+        tv, first = np.unique(np.asarray(control["t_s"]) - tel.time_offset_s, return_index=True)
+        psi_d_src = np.radians(np.asarray(control["psi_d_deg"])[first])
+        r_hat_src = np.asarray(control["r_hat_deg_s"])[first]
+        f_hat_src = np.asarray(control["f_hat_rad_s2"])[first]
+    else:
+        if not tel.nvf:
+            raise SitlError("no NAMED_VALUE_FLOAT telemetry recorded (controller never ran?)")
+        tv = np.array(sorted(tel.nvf))
+        vals = [tel.nvf[x] for x in tv]
 
-    def series(name: str) -> np.ndarray:
-        return np.array([v.get(name, np.nan) for v in vals])
+        def series(name: str) -> np.ndarray:
+            return np.array([v.get(name, np.nan) for v in vals])
 
-    psi_d = np.unwrap(np.radians(series("psi_d_deg")))
-    psi_d_deg = np.degrees([wrap_pi(x) for x in np.interp(t, tv, psi_d)])
-    r_hat_deg_s = np.interp(t, tv, series("r_hat_dps"))
-    f_hat = np.radians(np.interp(t, tv, series("f_hat_dps2")))
+        psi_d_src = np.radians(series("psi_d_deg"))
+        r_hat_src = series("r_hat_dps")
+        f_hat_src = np.radians(series("f_hat_dps2"))
+    psi_d_deg = np.degrees([wrap_pi(x) for x in np.interp(t, tv, np.unwrap(psi_d_src))])
+    r_hat_deg_s = np.interp(t, tv, r_hat_src)
+    f_hat = np.interp(t, tv, f_hat_src)
 
     # active waypoint (ZOH of MISSION_CURRENT), seq - 1, at least 1
     if tel.current:

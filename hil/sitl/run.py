@@ -33,9 +33,11 @@ from typing import Any, Callable
 import yaml
 
 from autopilot.configio import ConfigError, load_yaml
-from autopilot.control.path_controller import controller_config
+from autopilot.control_log import read_control_log
+from autopilot.control.path_controller import controller_config, planned_track
 from autopilot.geo import LocalFrame
 from autopilot.mavlink_wire import dialect as M
+from autopilot.types import Waypoint
 from hil.gcs import GcsError, GroundStation
 from hil.scenario import Scenario
 from hil.sitl.errors import SitlError
@@ -127,7 +129,11 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
     run = _prepare(scenario, Path(out_dir).resolve(), ports or allocate_ports(), speed, ctl_map, base, python,
                    cfg.sample_s if lockstep else None, hil_can)
     frame = LocalFrame(scenario.origin.lat_deg, scenario.origin.lon_deg)
-    items = mission_items(scenario, frame, cfg.guidance.acceptance_radius_m)
+    track_s = None
+    if cfg.guidance.track == "planned":
+        def track_s(points: list[tuple[float, float]]) -> tuple[float, ...]:
+            return planned_track(cfg, [Waypoint(n, e) for n, e in points]).waypoint_s
+    items = mission_items(scenario, frame, cfg.guidance.acceptance_radius_m, track_s)
     tel = Telemetry(time_offset_s=cfg.sample_s if lockstep else 0.0)
     gcs: GroundStation | None = None
     run.wall0_s = time.monotonic()
@@ -284,7 +290,9 @@ def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: floa
     t_end = (finish_t + scenario.after_finish_s) if finish_t is not None else scenario.duration_s
     keep = truth["t_s"] < t_end - 1e-6
     truth = {k: v[keep] for k, v in truth.items()}
-    track, rate_limited = merge_track(truth, tel, scenario, cfg)
+    log_path = run.out / "control.csv"       # the autopilot's control log (setup: control_log)
+    control = read_control_log(log_path) if log_path.exists() else None
+    track, rate_limited = merge_track(truth, tel, scenario, cfg, control)
     try:
         sim_summary = json.loads((run.out / "sim-summary.json").read_text().strip().splitlines()[-1])
     except (OSError, ValueError, IndexError):

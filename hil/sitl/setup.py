@@ -20,7 +20,7 @@ import os
 import socket
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 from autopilot.configio import deep_merge
 from autopilot.geo import LocalFrame
@@ -105,6 +105,9 @@ def autopilot_config(scenario: Scenario, ports: SitlPorts, out_dir: Path,
     cfg["controller"] = controller
     cfg["state_dir"] = str(out_dir / "state")
     cfg["logs_dir"] = str(out_dir)
+    # psi_d, r_hat and f_hat of every control step for the scoring (hil.sitl.merge), not the
+    # telemetry's samples of them (docs/sitl.md)
+    cfg["control_log"] = True
     return cfg
 
 
@@ -123,12 +126,17 @@ def scenario_mapping(scenario: Scenario) -> dict[str, Any]:
     return data
 
 
-def mission_items(scenario: Scenario, frame: LocalFrame, acceptance_radius_m: float) -> list[Any]:
+def mission_items(scenario: Scenario, frame: LocalFrame, acceptance_radius_m: float,
+                  track_s: Callable[[list[tuple[float, float]]], Sequence[float]] | None = None) -> list[Any]:
     """Home + the scenario's waypoints (+ the run-out) as NAV_WAYPOINTs (see module doc).
 
     Args:
         scenario: the scenario. frame: local frame at the scenario's origin.
         acceptance_radius_m: the controller's circle of acceptance (run-out distance).
+        track_s: for a planned track, the passing arc lengths of a list of waypoints (the
+            controller's planner): the run-out is then moved on until it also lies that far
+            along the track beyond the final waypoint's passing (a last turn that does not
+            fit overshoots and rejoins the last leg beyond its waypoint, kilometres on).
     Returns:
         MISSION_ITEM_INT messages for hil.gcs.GroundStation.upload_mission (item 0 = home).
     """
@@ -148,5 +156,10 @@ def mission_items(scenario: Scenario, frame: LocalFrame, acceptance_radius_m: fl
         length = math.hypot(n1 - n0, e1 - e0)
         # farther than the ship can get in after_finish_s (speed + 2 m/s of current), twice
         run_out = acceptance_radius_m + 2.0 * scenario.after_finish_s * (abs(ini.u_mps) + 2.0) + 100.0
-        items.append(waypoint(n1 + (n1 - n0) / length * run_out, e1 + (e1 - e0) / length * run_out, 0.0))
+        ux, uy = (n1 - n0) / length, (e1 - e0) / length
+        extra = 0.0
+        if track_s is not None:
+            s = track_s(list(wps) + [(n1 + ux * run_out, e1 + uy * run_out)])
+            extra = max(0.0, run_out - (s[-1] - s[-2]))
+        items.append(waypoint(n1 + ux * (run_out + extra), e1 + uy * (run_out + extra), 0.0))
     return items

@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from autopilot import dronecan_wire as wire
@@ -138,30 +139,35 @@ def test_rudder_over_can_never_beyond_35_deg(runs):
 
 def test_each_sample_gets_the_command_computed_from_it(runs):
     # an off-by-one match (the command of sample k-1 applied after sample k) would lag the
-    # initial rate-limited ramp by 0.5 deg per step; float16 on the wire is 1e-4 deg there
+    # command ramp out of the start by a step, 0.4-0.5 deg in the first second; the wire's
+    # quantisation (float16 rudder, cm/s velocities in the sideslip, 1e-7 deg positions)
+    # moves the command by 0.02-0.05 deg there (the arranged transient passes psi_d's small
+    # differences to the rudder at Kp / b0 = 19 deg per deg, where the rate limit hid them)
     result, _m, _l, _s, _out, lock_result = runs
     t, cmd, lock_cmd = result.track["t_s"], result.track["rudder_cmd_deg"], lock_result.track["rudder_cmd_deg"]
-    early = t < 5.0                                   # the rate-limited ramp out of the start
-    assert early.sum() == 50
-    assert max(abs(cmd[early] - lock_cmd[:50])) < 0.01
-    assert max(abs(result.track["north_m"][early] - lock_result.track["north_m"][:50])) < 1e-3
+    early = t < 1.0
+    assert early.sum() == 10
+    aligned = abs(cmd[early] - lock_cmd[:10])
+    shifted = abs(cmd[early][1:] - lock_cmd[:9])      # as if matched to the sample before
+    assert aligned.max() < 0.1
+    assert shifted.min() > 0.3
+    assert max(abs(result.track["north_m"][early] - lock_result.track["north_m"][:10])) < 1e-3
 
 
 @pytest.mark.parametrize("key, rel", [
     # measured |links-lockstep - lockstep| on this mission and the two-leg one (docs/sitl.md):
-    # float16 command and Status, MAVLink's 1e-7 deg positions, and telemetry (psi_d, r_hat,
-    # f_hat, y_e) sampled at 50 Hz of wall time; bounds about twice that
+    # float16 command and Status, MAVLink's 1e-7 deg positions, cm/s velocities; y_e from
+    # telemetry sampled at 50 Hz of wall time (psi_d, r_hat, f_hat from the control log);
+    # bounds about twice that
     ("max_overshoot_m", 0.02),
     ("xte_rms_m", 0.03),
     ("xte_max_m", 0.02),
     ("rudder_rms_deg", 0.01),
     ("teef", 0.05),
-    # TEER: r_hat reaches the harness as telemetry at 50 Hz of wall time, interpolated onto
-    # the simulator's samples; with the 0.1 rad/s heading loop of the default (2026-12-22)
-    # that sampling alone takes mean |r_hat - r| from 0.0089 to 0.0134 deg/s (+52 %, the
-    # same without the link changes of that day), while the rudder and the track agree
-    # within the bounds above: a measurement limit (docs/sitl.md), not the control
-    ("teer", 0.60),
+    # TEER: r_hat from the autopilot's control log, one row per control step (before it,
+    # telemetry at 50 Hz of wall time gave +52 %, and the run-out item reached early sent
+    # the autopilot to HOLD for the last 50 s): measured -2.8 %
+    ("teer", 0.06),
     ("track.turn_dev_max_m", 0.02),    # the planned track's scores (hil.track_metrics)
     ("track.corner_cut_max_m", 0.02),
 ])
@@ -283,3 +289,15 @@ def test_hil_sitl_waits_for_a_ground_station_that_uploads_arms_and_sees_the_ship
     assert proc.returncode == 0, out
     assert f"udp 127.0.0.1:{port}" in out and "38.600000 121.900000" in out and "mavproxy.py" in out
     assert "armed in AUTO: time runs" in out
+
+
+def test_the_autopilot_logs_every_control_step(runs):
+    # autopilot/control_log.py: one row per AUTO step on the control grid, what the scoring
+    # takes psi_d, r_hat and f_hat from (hil.sitl.merge)
+    from autopilot.control_log import read_control_log
+    result, _m, _l, _s, out, _lr = runs
+    log = read_control_log(out / "control.csv")
+    t = np.array(log["t_s"])
+    assert set(log["mode"]) == {"AUTO"}
+    assert np.allclose(np.diff(t), 0.1)
+    assert t[-1] - 0.1 >= result.track["t_s"][-1] - 1e-6      # covers the scored span

@@ -96,3 +96,22 @@ def test_no_controller_telemetry_and_an_empty_truth_are_errors(tmp_path):
     full = tmp_path / "full.csv"
     full.write_text("t_s,north_m\n0.0,1.5\n0.1,2.5\n")
     assert read_truth(full)["north_m"].tolist() == [1.5, 2.5]
+
+
+def test_the_control_log_replaces_the_telemetry_samples():
+    # one row per control step, stamped like time_boot_ms (a lockstep run: one period on)
+    tel = telemetry()
+    tel.time_offset_s = 0.1
+    rows = 101
+    control = {"t_s": [0.1 * (k + 1) for k in range(rows)], "psi_d_deg": [10.0 + 0.1 * k for k in range(rows)],
+               "r_hat_deg_s": [0.01 * k for k in range(rows)], "f_hat_rad_s2": [1e-5 * k for k in range(rows)]}
+    track, _ = merge_track(truth(), tel, SC, CFG, control)
+    t = track["t_s"]
+    k = int(np.flatnonzero(np.isclose(t, 2.5))[0])
+    assert track["psi_d_deg"][k] == pytest.approx(12.5)      # not the telemetry's 179.5
+    assert track["r_hat_deg_s"][k] == pytest.approx(0.25)
+    assert track["f_hat_rad_s2"][k] == pytest.approx(2.5e-4)
+    # an empty log (the controller never ran) falls back to the telemetry
+    empty = {"t_s": [], "psi_d_deg": [], "r_hat_deg_s": [], "f_hat_rad_s2": []}
+    track, _ = merge_track(truth(), telemetry(), SC, CFG, empty)
+    assert track["psi_d_deg"][k] == pytest.approx(179.5)

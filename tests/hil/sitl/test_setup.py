@@ -119,3 +119,25 @@ def test_a_held_start_does_not_go_stale_during_the_set_up():
     base = load_yaml(BASE_CONFIG)
     assert base["nav"]["stale_after_s"] < HELD_STALE_AFTER_S
     assert autopilot_config(sc, allocate_ports(), _P("/tmp/x"), {}, base)["nav"]["stale_after_s"] == HELD_STALE_AFTER_S
+
+
+def test_the_run_out_lies_beyond_a_last_turn_that_overshoots_and_rejoins():
+    # a 45 deg turn after a 600 m leg does not fit at the least radius: the planned track
+    # overshoots and rejoins the last leg kilometres beyond its waypoint, so a run-out placed
+    # along the leg alone was passed 8 s after the final waypoint (the autopilot went to HOLD)
+    from autopilot.control.path_controller import controller_config, planned_track
+    from autopilot.types import Waypoint
+    sc = load_scenario(PRED, [("waypoints", [[0.0, 0.0], [600.0, 0.0], [1400.0, 800.0]])])
+    frame = LocalFrame(sc.origin.lat_deg, sc.origin.lon_deg)
+    cfg = controller_config({"preset": "default"})
+
+    def track_s(points):
+        return planned_track(cfg, [Waypoint(n, e) for n, e in points]).waypoint_s
+
+    plain = mission_items(sc, frame, 650.0)
+    items = mission_items(sc, frame, 650.0, track_s)
+    need = 650.0 + 2.0 * sc.after_finish_s * (sc.initial.u_mps + 2.0) + 100.0
+    for its, enough in ((plain, False), (items, True)):
+        pts = [frame.to_local(it.x * 1e-7, it.y * 1e-7) for it in its[1:]]
+        s = track_s(pts)
+        assert (s[-1] - s[-2] >= need - 1.0) is enough
