@@ -177,8 +177,9 @@ class Autopilot:
         self.control_task.after_step = self.notifier.keep_alive   # a loop that stops stepping is restarted
         if cfg.can_servo.command_timing == "on_step":             # lockstep SITL (docs/sitl.md)
             self.control_task.before_step = self.can_servo
-        if cfg.control_log:                                       # autopilot/control_log.py
-            self.control_task.control_log = ControlLog(cfg.control_log_path)
+        if cfg.control_log:           # autopilot/control_log.py; one file per start, as the .tlog
+            self.control_task.control_log = ControlLog(
+                Path(cfg.logs_dir) / time.strftime("control-%Y%m%d-%H%M%S.csv"))
         tlog = Path(cfg.logs_dir) / time.strftime("autopilot-%Y%m%d-%H%M%S.tlog") if cfg.mavlink.tlog else None
         self.vehicle = MavlinkVehicle(cfg.mavlink, self.manager, self.mission, self.params,
                                       self.nav, self.rudder, self.wall, self.control_clock, boot_s,

@@ -11,8 +11,8 @@
     failsafe:   what the failsafes do                        (autopilot.failsafe)
     state_dir:  mission, parameter and signing-timestamp files (relative paths: to the
                 working directory)
-    logs_dir:   .tlog files (and control.csv)
-    control_log: one CSV row per control step in logs_dir/control.csv (autopilot.control_log)
+    logs_dir:   .tlog files (and the control log)
+    control_log: one CSV row per control step, logs_dir/control-*.csv (autopilot.control_log)
 
 An unknown key anywhere is an error naming the file and the key; a missing key takes
 the default. No environment variables, no home-directory files.
@@ -62,10 +62,6 @@ class AutopilotConfig:
     state_dir: str = "state"
     logs_dir: str = "logs"
     control_log: bool = False
-
-    @property
-    def control_log_path(self) -> Path:
-        return Path(self.logs_dir) / "control.csv"
 
     @property
     def mission_path(self) -> Path:

@@ -3,7 +3,7 @@
 The boat's own record of what its controller did at each step (what ArduPilot keeps in its
 dataflash log), at the control rate and on the control clock, where telemetry is sampled at
 its stream rate: `hil run` over the links scores TEER/TEEF from it (docs/sitl.md). Off by
-default (`control_log: true` writes `logs_dir/control.csv`). Rows only for steps that ran
+default (`control_log: true` writes `logs_dir/control-YYYYmmdd-HHMMSS.csv`, one per start). Rows only for steps that ran
 the path controller (AUTO, GUIDED, RTL): HOLD and MANUAL steps have no controller output.
 """
 from __future__ import annotations

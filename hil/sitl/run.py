@@ -290,8 +290,8 @@ def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: floa
     t_end = (finish_t + scenario.after_finish_s) if finish_t is not None else scenario.duration_s
     keep = truth["t_s"] < t_end - 1e-6
     truth = {k: v[keep] for k, v in truth.items()}
-    log_path = run.out / "control.csv"       # the autopilot's control log (setup: control_log)
-    control = read_control_log(log_path) if log_path.exists() else None
+    logs = sorted(run.out.glob("control-*.csv"))    # the autopilot's control log (setup: control_log)
+    control = read_control_log(logs[-1]) if logs else None
     track, rate_limited = merge_track(truth, tel, scenario, cfg, control)
     try:
         sim_summary = json.loads((run.out / "sim-summary.json").read_text().strip().splitlines()[-1])

@@ -296,7 +296,8 @@ def test_the_autopilot_logs_every_control_step(runs):
     # takes psi_d, r_hat and f_hat from (hil.sitl.merge)
     from autopilot.control_log import read_control_log
     result, _m, _l, _s, out, _lr = runs
-    log = read_control_log(out / "control.csv")
+    (path,) = out.glob("control-*.csv")
+    log = read_control_log(path)
     t = np.array(log["t_s"])
     assert set(log["mode"]) == {"AUTO"}
     assert np.allclose(np.diff(t), 0.1)
