@@ -70,7 +70,9 @@ def distribution(values: list[float | None]) -> tuple[float, float, float] | Non
 def _fmt(x: float) -> str:
     if x == 0.0:
         return "0"
-    return f"{x:.3g}" if abs(x) < 10 else f"{x:.0f}"
+    # three significant figures below 100 (a p95 of 14.8 against a 15 m target must not
+    # print as 15), whole numbers above
+    return f"{x:.3g}" if abs(x) < 100 else f"{x:.0f}"
 
 
 def run_mission_set(out: Path, count: int, jobs: int) -> str:
