@@ -268,6 +268,12 @@ def plan_campaign(path: str | Path, extra_sets: list[str] | None = None,
     extra = _override_list(list(extra_sets or []), "--set")
     if not spec.variants:
         raise ConfigError(f"{where} variants: need at least one")
+    for name in spec.variants:
+        # YAML reads a bare off / on / yes / no / 1 as a boolean or a number: a variant
+        # named so would be labelled "False" or "1" in every table
+        if not isinstance(name, str):
+            raise ConfigError(f"{where} variants: the name {name!r} is not text (YAML read it as "
+                              f"{type(name).__name__}); quote it, e.g. \"off\":")
     variants = {str(name): _override_list(v, f"{where} variants.{name}")
                 for name, v in spec.variants.items()}
     axes = [_axis(str(k), v, f"{where} axes.{k}") for k, v in spec.axes.items()]

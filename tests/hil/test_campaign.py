@@ -116,6 +116,7 @@ sampling: {mode: random, count: COUNT, seed: 11}
     ("sampling: {mode: grid, count: 5}\n", "count"),
     ("variants: {a: [], b: []}\n", "identical"),
     ("variants: {a: [nonsense]}\n", "key=value"),
+    ("variants: {off: [], b: [seed=2]}\n", "not text"),      # YAML: off is False
     ("axis: {seed: [1]}\n", "unknown key"),
     ("missions: {generated: {count: 0}}\n", "count"),
 ])
