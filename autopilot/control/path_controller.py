@@ -31,7 +31,7 @@ from autopilot.units import wrap_pi
 class ControllerConfig:
     """YAML section `controller:`; `preset` names the base values the other keys override."""
 
-    preset: Literal["paper", "default", "none"] = "default"
+    preset: Literal["paper", "default", "heavy_weather", "none"] = "default"
     sample_s: float = 0.1                        # controller period the gains were tuned for
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     heading: HeadingParams = field(default_factory=HeadingParams)

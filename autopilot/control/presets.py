@@ -1,4 +1,5 @@
-"""Controller presets: `paper` (the printed values) and `default` (our tuned set).
+"""Controller presets: `paper` (the printed values), `default` (our tuned set) and
+`heavy_weather` (the default without the prediction).
 
 A preset is a nested mapping laid under the user's `controller:` section; keys given in
 the YAML override the preset. Where the paper is silent, the paper preset takes the
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from autopilot.configio import deep_merge  # noqa: F401  (path_controller takes it from here)
+from autopilot.configio import deep_merge  # (path_controller takes it from here too)
 
 PAPER: dict[str, Any] = {
     "guidance": {
@@ -113,5 +114,11 @@ DEFAULT: dict[str, Any] = {
     },
 }
 
-PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "default": DEFAULT}
+# The default without the Euler prediction (n = 0), for heavy weather: measured on the
+# harder condition set (current 1.5 m/s, wind 15 m/s; docs/results.md "Mission set") the
+# rudder stays within 2 % of the mission on 39 of 50 missions instead of 26, at twice the
+# cross-track on straights (p50 6.1 vs 3.1 m); in the paper's sea the default is better.
+HEAVY_WEATHER: dict[str, Any] = deep_merge(DEFAULT, {"guidance": {"prediction_steps": 0}})
+
+PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "default": DEFAULT, "heavy_weather": HEAVY_WEATHER}
 

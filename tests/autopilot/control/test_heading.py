@@ -233,3 +233,11 @@ def test_arranged_transient_takes_a_heading_step_with_the_rudder_it_is_given():
     assert bound_deg < 20.0 and np.abs(cmd_s).max() < bound_deg + 1.0
     assert psi_s[-1] == pytest.approx(20.0, abs=0.2)
     assert psi_s.max() < 20.5
+
+
+def test_heavy_weather_preset_is_the_default_without_the_prediction():
+    heavy = controller_config({"preset": "heavy_weather"})
+    plain = controller_config({"preset": "default", "guidance": {"prediction_steps": 0}})
+    assert heavy.guidance == plain.guidance and heavy.heading == plain.heading
+    assert heavy.guidance.prediction_steps == 0
+    assert controller_config({"preset": "default"}).guidance.prediction_steps == 40
