@@ -67,6 +67,8 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
               doc="turn radius [m]: planned arcs (0 = design rule); polyline: wheel-over R tan(turn/2)"),
     ParamSpec("GUID_BETA_TC", "controller.guidance.sideslip_filter_s", doc="sideslip filter [s]"),
     ParamSpec("GUID_USE_BETA", "controller.guidance.use_sideslip", is_int=True, doc="0/1"),
+    ParamSpec("GUID_BETA_DRFT", "controller.guidance.sideslip_drift_from", choices=("plan", "yaw_rate"),
+              doc="turn drift cleared from the sideslip filter: 0 plan, 1 yaw rate"),
     ParamSpec("ILOS_LOOKAHD", "controller.guidance.ilos_lookahead_m", doc="ILOS Delta [m]"),
     ParamSpec("ILOS_SIGMA", "controller.guidance.ilos_integral_gain", doc="ILOS sigma"),
     # heading control (ADRC, paper Eq. 13, 14, 23, 24)

@@ -27,8 +27,9 @@ Definitions (docs/results.md, "Mission set"):
   passing waypoints i - 1 and i + 1), positive when that point is inside the corner;
 - rudder at its limit: fraction of the mission time with |rudder| >= limit - 0.05 deg;
 - waypoints passed: inner waypoints on crossing their bisector line, the final one on
-  crossing its normal line, each after the previous (`passing_indices`); `passed_in_order`
-  also asks that the controller reported every one, one at a time.
+  crossing its normal line, each after the previous and near the waypoint's own progress
+  on the planned track (`passing_indices`); `passed_in_order` also asks that the
+  controller reported every one, one at a time.
 """
 from __future__ import annotations
 
@@ -46,6 +47,9 @@ LIMIT_MARGIN_DEG = 0.05
 # crab angle the current asks for: it drifts off while the heading loop turns it (tens of
 # metres in a 1 m/s cross current). That start-up is scored on its own, not as a straight.
 STARTUP_S = 180.0
+# A waypoint's line counts as crossed only from this far before its arc length on the
+# planned track (passing_indices): about a ship length beyond the largest progress error.
+PASS_SLACK_M = 200.0
 
 
 def planned_track_of(result: RunResult) -> PlannedTrack:
@@ -70,12 +74,17 @@ def progress(track: PlannedTrack, north_m: np.ndarray, east_m: np.ndarray,
 
 
 def passing_indices(wps: tuple[tuple[float, float], ...], north_m: np.ndarray,
-                    east_m: np.ndarray) -> list[int | None]:
+                    east_m: np.ndarray, s_m: np.ndarray | None = None,
+                    waypoint_s_m: tuple[float, ...] | None = None) -> list[int | None]:
     """First sample past each waypoint 1 .. last, in order (None: never passed).
 
     Inner waypoint i is passed on crossing its bisector line (normal to the mean of the two
     leg directions; for a reversal, the normal of the incoming leg), the final waypoint on
     crossing its normal line; each is looked for only after the previous one was passed.
+    With the samples' progress along the planned track (s_m) and the waypoints' own
+    (waypoint_s_m), a crossing counts only within PASS_SLACK_M before the waypoint's s:
+    the lines are infinite, and a turn that overshoots its legs (a short leg, a 150 deg
+    turn) can sail across a later waypoint's line kilometres from it, long before it.
     """
     out: list[int | None] = []
     start = 0
@@ -89,7 +98,10 @@ def passing_indices(wps: tuple[tuple[float, float], ...], north_m: np.ndarray,
             if np.hypot(*mean) > 1e-6:
                 normal = mean
         ahead = (north_m[start:] - wps[i][0]) * normal[0] + (east_m[start:] - wps[i][1]) * normal[1]
-        hit = np.flatnonzero(ahead >= 0.0)
+        crossed = ahead >= 0.0
+        if s_m is not None and waypoint_s_m is not None:
+            crossed &= s_m[start:] >= waypoint_s_m[i] - PASS_SLACK_M
+        hit = np.flatnonzero(crossed)
         if not len(hit):
             out.extend([None] * (len(wps) - i))
             break
@@ -119,7 +131,7 @@ def track_scoring(result: RunResult, acquire_m: float | None = None
     t, north, east = tr["t_s"], tr["north_m"], tr["east_m"]
     s, d = progress(track, north, east)
     wps = sc.waypoints
-    pass_idx = passing_indices(wps, north, east)
+    pass_idx = passing_indices(wps, north, east, s, track.waypoint_s)
     passed = 0
     for k in pass_idx:
         if k is None:

@@ -45,6 +45,15 @@ class GuidanceParams:
     # beta; the hull sails crabwise, bow inside the turn). Fed forward on the planned track
     # so the sideslip filter only has to follow the rest (current, wind). 0 = off.
     turn_drift_m: float = 0.0
+    # What the sideslip filter is cleared of before it low-passes the measured beta: the
+    # plan's drift -D kappa(s) (plan), or the drift of the turn the ship is actually making,
+    # -D r / U (yaw_rate). With `plan` a ship turning harder than the plan (a turn into the
+    # rudder's stop, a disturbance it cannot hold) reads its own drift angle as current and
+    # asks for still more turn: a positive feedback (docs/controller.md, "Sideslip").
+    sideslip_drift_from: Literal["plan", "yaw_rate"] = "plan"
+    # yaw_rate: r low-passed with this time constant first [s] (the drift builds up behind
+    # the yaw rate, with the sway's lag; 0 = the present r)
+    sideslip_drift_lag_s: float = 0.0
     # Euler prediction on the planned track: the applied rudder plus the plan's change
     # ahead (planned) or the applied rudder held (held, the paper's reading).
     prediction_rudder: Literal["planned", "held"] = "planned"
@@ -72,6 +81,8 @@ class GuidanceParams:
             raise ConfigError(f"acceptance_radius_m={self.acceptance_radius_m}: expected >= 0")
         if self.wheel_over_turn_radius_m < 0.0:
             raise ConfigError(f"wheel_over_turn_radius_m={self.wheel_over_turn_radius_m}: expected >= 0")
+        if self.sideslip_drift_lag_s < 0.0:
+            raise ConfigError(f"sideslip_drift_lag_s={self.sideslip_drift_lag_s}: expected >= 0")
         if self.turn_drift_m < 0.0:
             raise ConfigError(f"turn_drift_m={self.turn_drift_m}: expected >= 0")
         if self.turn_design_speed_mps <= 0.0:

@@ -18,6 +18,8 @@ from autopilot.guidance.prediction import PredictionInput, predict_track_error_s
 from autopilot.guidance.track import PlannedTrack, TrackPoint
 from autopilot.units import wrap_pi
 
+_MIN_SPEED = 0.5        # [m/s] below it the drift -D r / U is taken at 0.5 m/s (no division by ~0)
+
 
 def turn_feedforward(point: TrackPoint, speed_mps: float, drift_m: float) -> tuple[float, float]:
     """(r_d [rad/s], r_d' [rad/s^2]) of the track at point for a ship at speed_mps.
@@ -38,6 +40,12 @@ class TrackBackstepping(BacksteppingGuidance):
     and does not lag each turn.
     """
 
+    _r_f: float | None = None          # the low-passed yaw rate (sideslip_drift_lag_s)
+
+    def reset(self, sideslip_rad: float | None = None) -> None:
+        super().reset(sideslip_rad)
+        self._r_f = None
+
     def update_track(self, track: PlannedTrack, point: TrackPoint, state: PredictionInput,
                      dt: float) -> GuidanceOutput:
         """One guidance step.
@@ -51,7 +59,16 @@ class TrackBackstepping(BacksteppingGuidance):
         beta_turn = -p.turn_drift_m * point.kappa_per_m
         beta = 0.0
         if p.use_sideslip:
-            beta = beta_turn + self.filtered_sideslip(state.sideslip_rad - beta_turn, dt)
+            if p.sideslip_drift_from == "yaw_rate":
+                r = state.yaw_rate_rad_s
+                if self._r_f is None or p.sideslip_drift_lag_s <= 0.0:
+                    self._r_f = r
+                else:
+                    self._r_f += min(dt / p.sideslip_drift_lag_s, 1.0) * (r - self._r_f)
+                sailed = -p.turn_drift_m * self._r_f / max(state.speed_mps, _MIN_SPEED)
+            else:
+                sailed = beta_turn
+            beta = beta_turn + self.filtered_sideslip(state.sideslip_rad - sailed, dt)
         y_big = p.weight_present * point.cross_m
         if p.prediction_steps > 0:
             st = state

@@ -99,6 +99,20 @@ def test_passing_lines_bisector_then_normal():
     assert passing_indices(WPS, north[:4], east[:4]) == [3, None]
 
 
+def test_a_line_crossed_far_before_its_waypoint_on_the_track_is_not_a_pass():
+    """An overshooting turn swings across the final waypoint's normal line long before the
+    ship gets there along the track: by the lines alone the mission ended then."""
+    wps = ((0.0, 0.0), (4000.0, 0.0), (4000.0, -500.0))
+    # past WP1's bisector (n - e >= 4000), out to e = -900 (beyond the final waypoint's
+    # normal line e <= -500) at s = 4600, back inside, then along the last leg past it
+    north = np.array([0.0, 4100.0, 5200.0, 4800.0, 4000.0, 4000.0])
+    east = np.array([0.0, 50.0, -900.0, -100.0, -400.0, -510.0])
+    s = np.array([0.0, 4150.0, 4600.0, 5600.0, 6400.0, 6510.0])
+    waypoint_s = (0.0, 4100.0, 6500.0)
+    assert passing_indices(wps, north, east) == [1, 2]              # the lines alone
+    assert passing_indices(wps, north, east, s, waypoint_s) == [1, 5]
+
+
 @pytest.fixture(scope="module")
 def short_mission_run():
     # three legs of 3-4 km, turns of 40-100 deg (88 deg to port, then 66 to starboard)

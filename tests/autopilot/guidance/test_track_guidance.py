@@ -98,6 +98,54 @@ def test_the_turns_drift_angle_is_fed_forward_not_filtered():
     assert out.psi_d_rad == pytest.approx(th + 74.0 * kap, abs=1e-4)
 
 
+@pytest.mark.parametrize("source", ["plan", "yaw_rate"])
+def test_a_turn_off_the_plan_is_read_as_its_own_drift_only_from_the_yaw_rate(source):
+    """On a straight (kappa = 0) a ship turning at r with its turn's drift beta = -D r / U:
+    `plan` takes that drift for current (the filter follows it and psi_d turns with it, the
+    positive feedback of docs/controller.md "Sideslip"); `yaw_rate` clears it first."""
+    r = math.radians(0.3)
+    g = TrackBackstepping(params(prediction_steps=0, sideslip_filter_s=15.0, turn_drift_m=74.0,
+                                 sideslip_drift_from=source))
+    g.reset(0.0)
+    beta = -74.0 * r / U
+    for _ in range(600):                        # 60 s: four filter time constants
+        out = g.update_track(TRACK, TRACK.locate(2000.0, 0.0, 2000.0),
+                             state(2000.0, 0.0, r=r, beta=beta), 0.1)
+    if source == "plan":
+        assert out.sideslip_rad == pytest.approx(beta, rel=0.03)
+        assert out.psi_d_rad == pytest.approx(-beta, rel=0.03)
+    else:
+        assert out.sideslip_rad == pytest.approx(0.0, abs=1e-9)
+        assert out.psi_d_rad == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_drift_lag_follows_the_yaw_rate_with_its_time_constant():
+    """sideslip_drift_lag_s = 20: after one time constant of a constant r, 63 % of its drift
+    is cleared from the filter's input (the filter itself unfiltered here)."""
+    r = math.radians(0.3)
+    g = TrackBackstepping(params(prediction_steps=0, sideslip_filter_s=0.0, turn_drift_m=74.0,
+                                 sideslip_drift_from="yaw_rate", sideslip_drift_lag_s=20.0))
+    g.reset(0.0)
+    point = TRACK.locate(2000.0, 0.0, 2000.0)
+    g.update_track(TRACK, point, state(2000.0, 0.0, r=0.0), 0.1)      # seeds r_f = 0
+    for _ in range(200):
+        out = g.update_track(TRACK, point, state(2000.0, 0.0, r=r), 0.1)
+    cleared = -74.0 * r / U
+    assert out.sideslip_rad == pytest.approx(-cleared * (1.0 - math.exp(-1.0)), rel=0.01)
+
+
+def test_a_current_is_filtered_whatever_the_drift_source():
+    """Sideslip that is not the turn's (a cross current, r = 0) is followed in both modes."""
+    for source in ("plan", "yaw_rate"):
+        g = TrackBackstepping(params(prediction_steps=0, sideslip_filter_s=15.0, turn_drift_m=74.0,
+                                     sideslip_drift_from=source))
+        g.reset(0.0)
+        for _ in range(900):
+            out = g.update_track(TRACK, TRACK.locate(2000.0, 0.0, 2000.0),
+                                 state(2000.0, 0.0, beta=0.1), 0.1)
+        assert out.sideslip_rad == pytest.approx(0.1, rel=0.01)
+
+
 def test_ilos_on_the_track_uses_its_direction_and_restarts_at_a_waypoint():
     g = TrackIlos(params(ilos_lookahead_m=600.0, ilos_integral_gain=2.5))
     s_mid = 0.5 * (TURN.start_s_m + TURN.end_s_m)
