@@ -1,4 +1,4 @@
-# The scan behind the `heavy_weather` preset (docs/results.md, "Tuning" step 7): the harder
+# The scan behind the `heavy_weather` preset (docs/results.md, "Tuning" step 8): the harder
 # sea (current 1.5 m/s, wind 15 m/s) on 20 missions of seed 2, outside the seed-1 evaluation
 # set, four variants of what the sideslip filter is cleared of and of the prediction.
 #   .venv/bin/hil campaign configs/campaigns/tune_heavy_weather.yaml --out out/campaigns/tune_heavy

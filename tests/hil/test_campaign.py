@@ -351,3 +351,18 @@ def test_campaign_command_line_runs_only_the_missions_asked(tmp_path):
     assert rc == 0
     rows = read_rows(out)
     assert len(rows) == 1 and rows[0]["variant"] == "default"
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "configs/campaigns").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_campaign_plans_and_each_variant_builds_its_controller(path):
+    """What docs/ tell users to run: every variant's first run loads and configures."""
+    from autopilot.control.path_controller import controller_config
+    from hil.campaign import resolve_scenario
+    from hil.scenario import load_scenario
+
+    plan = plan_campaign(path)
+    assert plan.runs
+    for variant in plan.variants:
+        run = next(r for r in plan.runs if r.variant == variant)
+        scenario = load_scenario(resolve_scenario(run.task.scenario), parse_sets(list(run.task.sets)))
+        controller_config(scenario.controller, f"{path.name}: {variant}")
