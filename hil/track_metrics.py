@@ -27,9 +27,9 @@ Definitions (docs/results.md, "Mission set"):
   passing waypoints i - 1 and i + 1), positive when that point is inside the corner;
 - rudder at its limit: fraction of the mission time with |rudder| >= limit - 0.05 deg;
 - waypoints passed: inner waypoints on crossing their bisector line, the final one on
-  crossing its normal line, each after the previous and near the waypoint's own progress
-  on the planned track (`passing_indices`); `passed_in_order` also asks that the
-  controller reported every one, one at a time.
+  crossing its normal line, each after the previous and, for a controller on the planned
+  track, near the waypoint's own progress on it (`passing_indices`); `passed_in_order`
+  also asks that the controller reported every one, one at a time.
 """
 from __future__ import annotations
 
@@ -131,7 +131,10 @@ def track_scoring(result: RunResult, acquire_m: float | None = None
     t, north, east = tr["t_s"], tr["north_m"], tr["east_m"]
     s, d = progress(track, north, east)
     wps = sc.waypoints
-    pass_idx = passing_indices(wps, north, east, s, track.waypoint_s)
+    # a ship on the planned track passes a waypoint near the waypoint's progress on it; a
+    # polyline variant's progress along a track it does not sail means nothing: lines alone
+    on_plan = result.controller.guidance.track == "planned"
+    pass_idx = passing_indices(wps, north, east, *((s, track.waypoint_s) if on_plan else ()))
     passed = 0
     for k in pass_idx:
         if k is None:
