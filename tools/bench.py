@@ -59,9 +59,10 @@ def bench_controller_step() -> dict[str, object]:
 
 
 def bench_can() -> dict[str, object]:
-    from tools.bench_can import bench_can_latency
+    """Command -> Status through both codecs, and the bare python-can round trip beside it."""
+    from tools.bench_can import bare_roundtrip, bench_can_latency
 
-    return bench_can_latency()
+    return {**bench_can_latency(), **bare_roundtrip()}
 
 
 def bench_e2e() -> dict[str, object]:

@@ -9,6 +9,12 @@ autopilot process, of the servo's Status that reflects it, with the simulated se
 100 deg/s here, so it settles on each target within 10 ms, before the next command)
 answers each command with a Status; the first Status whose position has left the old
 target toward the new one closes the measurement. Run: `python tools/bench_can.py` (prints JSON).
+
+The floor beside it (`can_bare_roundtrip_p50_ms` / `_p99_ms`): one classic frame out and
+one back between the same two kinds of process on the same interface, python-can alone
+(an echo child, `python tools/bench_can.py --echo PORT`), no DroneCAN and none of our
+code. The command -> Status path is three frames (a one-frame ArrayCommand out, the
+two-frame Status transfer back: 8 bytes of payload and the tail byte) plus both codecs.
 """
 from __future__ import annotations
 
@@ -119,5 +125,79 @@ def _measure(a: CanServoAdapter, clock: MonotonicClock, samples: int, warmup: in
             "can_latency_missed": missed}
 
 
+_ECHO_REQ, _ECHO_REP = 0x100, 0x200
+
+
+def _bare_bus(port: int):
+    import can
+
+    return can.Bus(interface="udp_multicast", channel=f"ff01::6472:6f6e:{port:x}", port=port,
+                   hop_limit=0, receive_own_messages=False)
+
+
+def _echo(port: int, duration_s: float = 60.0) -> None:
+    """Child of bare_roundtrip: answer every request frame with one frame, at once."""
+    import can
+
+    bus = _bare_bus(port)
+    clock = MonotonicClock()
+    end = clock.now() + duration_s
+    try:
+        while clock.now() < end:
+            m = bus.recv(0.5)
+            if m is not None and m.arbitration_id == _ECHO_REQ:
+                bus.send(can.Message(arbitration_id=_ECHO_REP, data=m.data, is_extended_id=True))
+    finally:
+        bus.shutdown()
+
+
+def _ping(bus, clock: MonotonicClock, seq: int, period_s: float = 0.02) -> float | None:
+    """Send request seq, wait for its echo within the period; the round trip [ms] or None.
+    Returns at the end of the period (the 50 Hz schedule)."""
+    import can
+
+    t0 = clock.now()
+    bus.send(can.Message(arbitration_id=_ECHO_REQ, data=seq.to_bytes(4, "little"), is_extended_id=True))
+    got = None
+    while got is None and clock.now() < t0 + period_s:
+        m = bus.recv(max(t0 + period_s - clock.now(), 0.0))
+        if m is not None and m.arbitration_id == _ECHO_REP and int.from_bytes(m.data, "little") == seq:
+            got = (clock.now() - t0) * 1000.0
+    clock.sleep_until(t0 + period_s)
+    return got
+
+
+def bare_roundtrip(samples: int = 400, warmup: int = 25) -> dict:
+    """One frame out, one back, python-can udp_multicast between two processes, 50 Hz."""
+    port = 56000 + os.getpid() % 4000
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo", str(port)],
+                            cwd=REPO, stdout=subprocess.DEVNULL)
+    clock = MonotonicClock()
+    bus = _bare_bus(port)
+    lat_ms: list[float] = []
+    try:
+        seq = 0
+        while _ping(bus, clock, seq) is None:          # until the child answers (<= 10 s)
+            seq += 1
+            if seq > 500:
+                raise RuntimeError("bare round trip: the echo process never answered")
+        for i in range(samples + warmup):
+            got = _ping(bus, clock, seq + 1 + i)
+            if i >= warmup and got is not None:
+                lat_ms.append(got)
+    finally:
+        bus.shutdown()
+        proc.kill()
+        proc.wait(10)
+    lat_ms.sort()
+    p99 = lat_ms[min(len(lat_ms) - 1, int(math.ceil(0.99 * len(lat_ms))) - 1)]
+    return {"can_bare_roundtrip_p50_ms": round(statistics.median(lat_ms), 3),
+            "can_bare_roundtrip_p99_ms": round(p99, 3),
+            "can_bare_roundtrip_missed": samples - len(lat_ms)}
+
+
 if __name__ == "__main__":
-    print(json.dumps(bench_can_latency()))
+    if len(sys.argv) == 3 and sys.argv[1] == "--echo":
+        _echo(int(sys.argv[2]))
+    else:
+        print(json.dumps({**bench_can_latency(), **bare_roundtrip()}))
