@@ -54,6 +54,9 @@ class GuidanceParams:
     # yaw_rate: r low-passed with this time constant first [s] (the drift builds up behind
     # the yaw rate, with the sway's lag; 0 = the present r)
     sideslip_drift_lag_s: float = 0.0
+    # yaw_rate: only the yaw rate beyond the plan's U kappa +- this band counts as the ship's
+    # own extra turn [deg/s] (0: all of it; the plan's drift inside the band)
+    sideslip_drift_band_deg_s: float = 0.0
     # Euler prediction on the planned track: the applied rudder plus the plan's change
     # ahead (planned) or the applied rudder held (held, the paper's reading).
     prediction_rudder: Literal["planned", "held"] = "planned"
@@ -81,6 +84,8 @@ class GuidanceParams:
             raise ConfigError(f"acceptance_radius_m={self.acceptance_radius_m}: expected >= 0")
         if self.wheel_over_turn_radius_m < 0.0:
             raise ConfigError(f"wheel_over_turn_radius_m={self.wheel_over_turn_radius_m}: expected >= 0")
+        if self.sideslip_drift_band_deg_s < 0.0:
+            raise ConfigError(f"sideslip_drift_band_deg_s={self.sideslip_drift_band_deg_s}: expected >= 0")
         if self.sideslip_drift_lag_s < 0.0:
             raise ConfigError(f"sideslip_drift_lag_s={self.sideslip_drift_lag_s}: expected >= 0")
         if self.turn_drift_m < 0.0:

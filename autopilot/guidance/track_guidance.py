@@ -65,7 +65,11 @@ class TrackBackstepping(BacksteppingGuidance):
                     self._r_f = r
                 else:
                     self._r_f += min(dt / p.sideslip_drift_lag_s, 1.0) * (r - self._r_f)
-                sailed = -p.turn_drift_m * self._r_f / max(state.speed_mps, _MIN_SPEED)
+                u = max(state.speed_mps, _MIN_SPEED)
+                band = math.radians(p.sideslip_drift_band_deg_s)
+                excess = self._r_f - u * point.kappa_per_m        # beyond the plan's turn rate
+                excess = math.copysign(max(abs(excess) - band, 0.0), excess)
+                sailed = beta_turn - p.turn_drift_m * excess / u
             else:
                 sailed = beta_turn
             beta = beta_turn + self.filtered_sideslip(state.sideslip_rad - sailed, dt)

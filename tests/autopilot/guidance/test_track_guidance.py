@@ -134,6 +134,20 @@ def test_the_drift_lag_follows_the_yaw_rate_with_its_time_constant():
     assert out.sideslip_rad == pytest.approx(-cleared * (1.0 - math.exp(-1.0)), rel=0.01)
 
 
+@pytest.mark.parametrize("band_deg_s, cleared_deg_s", [(0.5, 0.0), (0.1, 0.2), (0.0, 0.3)])
+def test_only_the_yaw_rate_beyond_the_band_counts_as_the_ships_own_turn(band_deg_s, cleared_deg_s):
+    """On a straight at r = 0.3 deg/s with its drift measured: a band of 0.5 deg/s leaves it
+    all to the filter (as `plan`), 0.1 clears the drift of 0.2 deg/s, 0 all of it."""
+    r = math.radians(0.3)
+    g = TrackBackstepping(params(prediction_steps=0, sideslip_filter_s=0.0, turn_drift_m=74.0,
+                                 sideslip_drift_from="yaw_rate",
+                                 sideslip_drift_band_deg_s=band_deg_s))
+    g.reset(0.0)
+    out = g.update_track(TRACK, TRACK.locate(2000.0, 0.0, 2000.0),
+                         state(2000.0, 0.0, r=r, beta=-74.0 * r / U), 0.1)
+    assert out.sideslip_rad == pytest.approx(-74.0 * (r - math.radians(cleared_deg_s)) / U, abs=1e-9)
+
+
 def test_a_current_is_filtered_whatever_the_drift_source():
     """Sideslip that is not the turn's (a cross current, r = 0) is followed in both modes."""
     for source in ("plan", "yaw_rate"):
