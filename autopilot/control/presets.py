@@ -66,6 +66,13 @@ DEFAULT: dict[str, Any] = {
         # the turn's drift angle is fed forward, so the filter follows only current and
         # wind: 15 s (the polyline variant used 30 s, see guidance.track below)
         "sideslip_filter_s": 15.0,
+        # the filter is cleared of the drift of the yaw rate beyond the plan's +-0.15 deg/s
+        # (docs/controller.md "Sideslip"; docs/results.md "Tuning" step 8): a ship turning
+        # harder than the plan no longer reads its own drift as current. Chosen on 20 missions
+        # of seed 2: in the paper's sea the same turns and straights as without; in the
+        # harder sea the rudder at its stop less on 16 of 20 missions (worst 7.1 vs 11 %)
+        "sideslip_drift_from": "yaw_rate",
+        "sideslip_drift_band_deg_s": 0.15,
         # Turns (docs/controller.md, "Planned track"): on the paper's disturbances the wave
         # drift moment takes 5-27 deg of starboard rudder, depending on the heading, so the
         # turns ask at most 9 deg: design radius 1719 m (5 deg on the arc), least 1432 m
