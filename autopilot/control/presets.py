@@ -123,7 +123,7 @@ DEFAULT: dict[str, Any] = {
 
 # The default without the Euler prediction (n = 0), for heavy weather: measured on the
 # harder condition set (current 1.5 m/s, wind 15 m/s; docs/results.md "Mission set") the
-# rudder stays within 2 % of the mission on 36 of 50 missions instead of 24, at twice the
+# rudder stays within 2 % of the mission on 37 of 50 missions instead of 26, at twice the
 # cross-track on straights (p50 6.1 vs 3.1 m); in the paper's sea the default is better.
 HEAVY_WEATHER: dict[str, Any] = deep_merge(DEFAULT, {"guidance": {"prediction_steps": 0}})
 
