@@ -133,8 +133,10 @@ def track_scoring(result: RunResult, acquire_m: float | None = None
     wps = sc.waypoints
     # a ship on the planned track passes a waypoint near the waypoint's progress on it; a
     # polyline variant's progress along a track it does not sail means nothing: lines alone
-    on_plan = result.controller.guidance.track == "planned"
-    pass_idx = passing_indices(wps, north, east, *((s, track.waypoint_s) if on_plan else ()))
+    if result.controller.guidance.track == "planned":
+        pass_idx = passing_indices(wps, north, east, s, track.waypoint_s)
+    else:
+        pass_idx = passing_indices(wps, north, east)
     passed = 0
     for k in pass_idx:
         if k is None:

@@ -47,16 +47,14 @@ def bench_can_latency(samples: int = 400, warmup: int = 25) -> dict:
         {"can_latency_p50_ms", "can_latency_p99_ms", "can_latency_max_ms",
          "can_latency_samples", "can_latency_missed"}.
     """
-    port = 52000 + os.getpid() % 4000
-    bus_cfg = CanBusConfig(interface="udp_multicast", channel=f"ff01::6472:6f6e:{port:x}",
-                           port=port, hop_limit=0)
+    bus_cfg = _udp_cfg(52000 + os.getpid() % 4000)
     limits = ServoLimits(angle_max_deg=35.0, rate_max_deg_s=100.0)
     with tempfile.TemporaryDirectory() as tmp:
         vessel = Path(tmp) / "vessel.yaml"
         vessel.write_text("servo:\n  angle_max_deg: 35.0\n  rate_max_deg_s: 100.0\n")
         proc = subprocess.Popen(
             [sys.executable, "-m", "sim_bridge.servo_cli", "--can-interface", "udp_multicast",
-             "--can-channel", bus_cfg.channel, "--can-port", str(port), "--vessel", str(vessel)],
+             "--can-channel", bus_cfg.channel, "--can-port", str(bus_cfg.port), "--vessel", str(vessel)],
             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         clock = MonotonicClock()
         try:
@@ -69,6 +67,17 @@ def bench_can_latency(samples: int = 400, warmup: int = 25) -> dict:
                 proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 proc.kill()
+
+
+def _udp_cfg(port: int) -> CanBusConfig:
+    """The benchmarks' bus: an interface-local IPv6 group of its own port, hop limit 0."""
+    return CanBusConfig(interface="udp_multicast", channel=f"ff01::6472:6f6e:{port:x}",
+                        port=port, hop_limit=0)
+
+
+def _p99(sorted_ms: list[float]) -> float:
+    """The 99th percentile of sorted samples (nearest rank)."""
+    return sorted_ms[min(len(sorted_ms) - 1, int(math.ceil(0.99 * len(sorted_ms))) - 1)]
 
 
 def _f16(x: float) -> float:
@@ -117,9 +126,8 @@ def _measure(a: CanServoAdapter, clock: MonotonicClock, samples: int, warmup: in
         else:
             lat_ms.append(got * 1000.0)
     lat_ms.sort()
-    p99 = lat_ms[min(len(lat_ms) - 1, int(math.ceil(0.99 * len(lat_ms))) - 1)]
     return {"can_latency_p50_ms": round(statistics.median(lat_ms), 3),
-            "can_latency_p99_ms": round(p99, 3),
+            "can_latency_p99_ms": round(_p99(lat_ms), 3),
             "can_latency_max_ms": round(lat_ms[-1], 3),
             "can_latency_samples": len(lat_ms),
             "can_latency_missed": missed}
@@ -129,10 +137,12 @@ _ECHO_REQ, _ECHO_REP = 0x100, 0x200
 
 
 def _bare_bus(port: int):
+    """python-can's own bus on _udp_cfg(port), without our wire layer."""
     import can
 
-    return can.Bus(interface="udp_multicast", channel=f"ff01::6472:6f6e:{port:x}", port=port,
-                   hop_limit=0, receive_own_messages=False)
+    cfg = _udp_cfg(port)
+    return can.Bus(interface=cfg.interface, channel=cfg.channel, port=cfg.port,
+                   hop_limit=cfg.hop_limit, receive_own_messages=False)
 
 
 def _echo(port: int, duration_s: float = 60.0) -> None:
@@ -190,9 +200,8 @@ def bare_roundtrip(samples: int = 400, warmup: int = 25) -> dict:
         proc.kill()
         proc.wait(10)
     lat_ms.sort()
-    p99 = lat_ms[min(len(lat_ms) - 1, int(math.ceil(0.99 * len(lat_ms))) - 1)]
     return {"can_bare_roundtrip_p50_ms": round(statistics.median(lat_ms), 3),
-            "can_bare_roundtrip_p99_ms": round(p99, 3),
+            "can_bare_roundtrip_p99_ms": round(_p99(lat_ms), 3),
             "can_bare_roundtrip_missed": samples - len(lat_ms)}
 
 
