@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from autopilot.guidance.frozen import fast_init
 from autopilot.guidance.path import Path, SwitchRule
-from autopilot.guidance.track import PlannedTrack
+from autopilot.guidance.track import (N_DDK, N_DKA, N_DKAPPA, N_DS, N_KAPPA, N_S, PlannedTrack,
+                                      project_point)
 
 
 @fast_init
@@ -120,112 +121,70 @@ def predict_track_errors(p: PredictionInput, track: PlannedTrack, s0_m: float, s
     Returns:
         Signed cross-track errors of the n predicted points [m] (positive right of the track).
     """
-    return np.array(_predict_track(p, track, s0_m, steps, step_s, planned_rudder, drift_m))
+    out = np.empty(max(steps, 0))
+    _predict_track(p, track, s0_m, step_s, planned_rudder, drift_m, out)
+    return out
 
 
 def predict_track_error_sum(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
                             step_s: float, planned_rudder: bool, drift_m: float = 0.0) -> float:
-    """sum_j e(k+j) of `predict_track_errors` (what Eq. 11 needs), without building an array."""
-    errs = _predict_track(p, track, s0_m, steps, step_s, planned_rudder, drift_m)
-    # as Python floats: sum() over numpy scalars is 4x slower, with the same additions in order
-    return sum(errs.tolist() if isinstance(errs, np.ndarray) else errs)
+    """sum_j e(k+j) of `predict_track_errors` (what Eq. 11 needs), summed in order j = 1..n."""
+    return _predict_track(p, track, s0_m, step_s, planned_rudder, drift_m, np.empty(max(steps, 0)))
 
 
-def _predict_track(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
-                   step_s: float, planned_rudder: bool, drift_m: float) -> np.ndarray | list[float]:
-    if steps <= 0:
-        return []
-    errs = _predict_on_straight(p, track, s0_m, steps, step_s)
-    if errs is not None:
-        return errs
-    speed, beta = p.speed_mps, p.sideslip_rad
-    # adv and s0 as 0-d arrays: each is an operand of several array operations below, and
-    # numpy 2 is slower with a Python float operand than with a 0-d array (the same values)
-    adv = np.array(speed * step_s)
-    s0 = np.array(s0_m)
-    inv_t = 1.0 / p.time_constant_s
-    accel0 = p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2
-    m = _euler_matrices(1.0 - step_s * inv_t, steps, step_s)
-    if planned_rudder:
-        kap, dkap = track.kappa_at(s0 + adv * m.j0)           # at s0 + U T1 j, j = 0 .. n-1
-        # b0 * delta_ff = (U^2 kappa' + U kappa / T): the yaw acceleration the plan asks for
-        accel_ff = (speed * speed) * dkap + (speed * inv_t) * kap
-        # psi_j = psi_0 + T1 sum_{i<j} r_i, r_j = q^j r_0 + T1 sum_{i<j} q^(j-1-i) a_i
-        psi = (m.psi_a @ (accel_ff - accel_ff[0])) + (p.heading_rad + m.psi_r0 * p.yaw_rate_rad_s
-                                                      + m.psi_a_sum * accel0)
-        chi = psi + (beta + drift_m * kap[0]) - drift_m * kap
-    else:
-        chi = (p.heading_rad + beta) + (m.psi_r0 * p.yaw_rate_rad_s + m.psi_a_sum * accel0)
-    # position_{j+1} = position_j + T1 U (cos, sin)(psi_j + beta_j)
-    ns = np.add.accumulate(np.cos(chi)) * adv + p.north_m
-    es = np.add.accumulate(np.sin(chi)) * adv + p.east_m
-    return track.project_many(ns, es, s0 + adv * m.j1)
+def _predict_track(p: PredictionInput, track: PlannedTrack, s0_m: float, step_s: float,
+                   planned_rudder: bool, drift_m: float, out: np.ndarray) -> float:
+    return _predict_track_kernel(track.nodes, track.inv_ds, track._last_seg, track.length_m,
+                                 p.north_m, p.east_m, p.heading_rad, p.yaw_rate_rad_s,
+                                 p.speed_mps, p.sideslip_rad, p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2,
+                                 p.time_constant_s, s0_m, step_s, planned_rudder, drift_m, out)
 
 
-def _predict_on_straight(p: PredictionInput, track: PlannedTrack, s0_m: float, steps: int,
-                         step_s: float) -> list[float] | None:
-    """The errors where the whole prediction lies on one straight run of the track, else None.
+@njit("float64(float64[:, ::1], float64, int64, float64, float64, float64, float64, float64, float64,"
+      " float64, float64, float64, float64, float64, boolean, float64, float64[::1])", cache=True)
+def _predict_track_kernel(nodes: np.ndarray, inv_ds: float, last: int, length: float,
+                          north: float, east: float, psi: float, r: float, speed: float,
+                          beta: float, accel0: float, time_constant_s: float, s0: float,
+                          step_s: float, planned: bool, drift: float, out: np.ndarray) -> float:
+    """The prediction of `predict_track_errors` into out (len n), compiled; returns the sum.
 
-    There the curvature is 0 (the planned rudder and drift are the present ones, held) and
-    each point's Newton projection ends at the foot of its perpendicular, so its error is
-    the signed distance to the run's line: the same values up to float round-off, in scalar
-    arithmetic (for 40 points faster than numpy, whose per-call cost is then all its cost).
-    A point whose foot leaves the run sends the whole prediction to the general code.
+    Explicit Euler of the design model from the present state (Eq. 8-9):
+        chi_j = psi_j + beta_j, position_{j+1} = position_j + T1 U (cos, sin) chi_j,
+        psi_{j+1} = psi_j + T1 r_j, r_{j+1} = (1 - T1 / T) r_j + T1 a_j,
+    with a_j = b0 delta + f_hat held, plus (planned) the change of the plan's yaw
+    acceleration b0 delta_ff = U^2 kappa' + U kappa / T at s0 + U T1 j from j = 0, and
+    beta_j = beta + D (kappa_0 - kappa_j). Each point j+1 is projected onto the track from
+    the hint s0 + U T1 (j + 1) (`project_point`, two Newton steps).
     """
-    adv = p.speed_mps * step_s
-    s_end = s0_m + adv * steps
-    run = track.straight_run(min(s0_m, s_end), max(s0_m, s_end))
-    if run is None:
-        return None
-    s_a, _, lo_ok, hi_ok, na, ea, c, sn, _ = run
-    q = 1.0 - step_s / p.time_constant_s
-    t_accel = step_s * (p.b0_per_s2 * p.rudder_rad + p.f_hat_rad_s2)
-    beta = p.sideslip_rad
-    r = p.yaw_rate_rad_s
-    psi = p.heading_rad
-    dn = p.north_m - na
-    de = p.east_m - ea
-    cos, sin = math.cos, math.sin
-    errs = []
-    lo = hi = dn * c + de * sn              # along-track offsets of the points from s_a
-    for _ in range(steps):
+    adv = speed * step_s
+    if not (math.isfinite(s0) and math.isfinite(adv)):
+        out[:] = math.nan           # no node index from them (project_point guards the rest)
+        return math.nan
+    q = 1.0 - step_s / time_constant_s
+    inv_t = 1.0 / time_constant_s
+    kap0 = 0.0
+    ff0 = 0.0
+    n, e = north, east
+    total = 0.0
+    for j in range(out.shape[0]):
+        a = accel0
         chi = psi + beta
-        dn += adv * cos(chi)
-        de += adv * sin(chi)
+        if planned:
+            sj = min(max(s0 + adv * j, 0.0), length)
+            k = min(int(sj * inv_ds), last)
+            t = (sj - nodes[N_S, k]) / nodes[N_DS, k]
+            kap = nodes[N_KAPPA, k] + t * nodes[N_DKA, k]
+            dkap = nodes[N_DKAPPA, k] + t * nodes[N_DDK, k]
+            ff = (speed * speed) * dkap + (speed * inv_t) * kap
+            if j == 0:
+                kap0, ff0 = kap, ff
+            a = accel0 + (ff - ff0)
+            chi = psi + (beta + drift * kap0) - drift * kap
+        n += adv * math.cos(chi)
+        e += adv * math.sin(chi)
         psi += step_s * r
-        r = q * r + t_accel
-        errs.append(de * c - dn * sn)
-        along = dn * c + de * sn
-        if along < lo:
-            lo = along
-        elif along > hi:
-            hi = along
-    # every point's Newton path runs between its hint and its foot: both on the run
-    if not (lo_ok <= s_a + lo and s_a + hi <= hi_ok):
-        return None
-    return errs
-
-
-class _EulerMatrices:
-    """The explicit Euler recurrence of the design model as matrices (per q, n, T1).
-
-    j0 = 0 .. n-1, j1 = 1 .. n; psi_j - psi_0 = psi_r0[j] r_0 + (psi_a @ a)[j] for the
-    yaw accelerations a_i; psi_a_sum = psi_a's row sums (a held).
-    """
-
-    def __init__(self, q: float, steps: int, step_s: float) -> None:
-        j = np.arange(steps)
-        self.j0 = j.astype(float)
-        self.j1 = self.j0 + 1.0
-        powers = q ** self.j0                                       # r_j = q^j r_0 + ...
-        lower = np.where(j[None, :] < j[:, None],
-                         q ** np.maximum(j[:, None] - 1 - j[None, :], 0), 0.0) * step_s
-        strict = np.tril(np.ones((steps, steps)), -1) * step_s      # psi_j = psi_0 + T1 sum_{i<j} r_i
-        self.psi_r0 = strict @ powers
-        self.psi_a = strict @ lower
-        self.psi_a_sum = self.psi_a.sum(axis=1)
-
-
-@lru_cache(maxsize=8)
-def _euler_matrices(q: float, steps: int, step_s: float) -> _EulerMatrices:
-    return _EulerMatrices(q, steps, step_s)
+        r = q * r + step_s * a
+        err = project_point(nodes, inv_ds, last, length, n, e, s0 + adv * (j + 1), 2)
+        out[j] = err
+        total += err
+    return total

@@ -16,15 +16,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from autopilot.guidance.frozen import fast_init
 from autopilot.units import wrap_pi
 
 
-# project_many's constant operands as 0-d arrays (see there)
-_ZERO, _ONE = np.array(0.0), np.array(1.0)
-_SCALE_MIN, _SCALE_MAX = np.array(0.3), np.array(3.0)          # of 1 - kappa y
-_STEP_MIN, _STEP_MAX = np.array(-400.0), np.array(400.0)       # of a Newton step [m]
+# rows of PlannedTrack.nodes (the compiled kernels' view of the track)
+N_S, N_NORTH, N_EAST, N_THETA, N_KAPPA, N_DKAPPA = 0, 1, 2, 3, 4, 5
+N_DN, N_DE, N_DTH, N_DKA, N_DS, N_DDK = 6, 7, 8, 9, 10, 11
 
 
 @fast_init
@@ -107,11 +107,14 @@ class PlannedTrack:
         self._l_theta, self._l_kappa, self._l_dkappa = theta.tolist(), kappa.tolist(), dkappa.tolist()
         self._l_dn, self._l_de, self._l_len = self._dn.tolist(), self._de.tolist(), self._len.tolist()
         self._s_list = s.tolist()           # scalar access without numpy scalars (hot path)
-        # project_many's scalars as 0-d arrays (see there)
-        self._c_length = np.array(float(s[-1]))
-        self._c_last = np.array(len(s) - 2, dtype=np.intp)
-        self._c_inv_ds = np.array(1.0 / self.ds_m)
         self._last_seg = len(s) - 2         # _index's upper bound
+        self.inv_ds = 1.0 / self.ds_m
+        # one C-contiguous array of the node and segment values for the compiled kernels
+        # (rows N_*: segment rows hold the difference to the next node, 0 at the last node)
+        seg = lambda a: np.append(a, 0.0)  # noqa: E731
+        self.nodes = np.ascontiguousarray(np.stack([
+            s, north, east, theta, kappa, dkappa, seg(self._dn), seg(self._de), seg(self._dth),
+            seg(self._dka), seg(self._ds), seg(np.diff(dkappa))]).astype(float))
         self._find_straights()
 
     def _find_straights(self) -> None:
@@ -159,24 +162,6 @@ class PlannedTrack:
                 self._seg_run[j] = len(self._runs)
             self._runs.append(run)
 
-    def straight_run(self, s_lo_m: float, s_hi_m: float) -> tuple[float, ...] | None:
-        """The straight run holding [s_lo, s_hi] (clamped to the track), else None.
-
-        Returns:
-            (s where the run starts, where it ends, lowest and highest s that stay on it
-            (infinite at the track's ends), anchor north, east, cos theta, sin theta, theta)
-            of the run.
-        """
-        if not self._runs:
-            return None
-        run = self._seg_run[self._index(s_lo_m)]
-        if run < 0:
-            return None
-        r = self._runs[run]
-        if min(max(s_hi_m, 0.0), self.length_m) > r[3]:
-            return None
-        return r[2:]
-
     @property
     def length_m(self) -> float:
         return float(self.s[-1])
@@ -203,11 +188,6 @@ class PlannedTrack:
         lerp = lambda arr: float(arr[k] + t * (arr[k + 1] - arr[k]))  # noqa: E731
         return (lerp(self.north), lerp(self.east), wrap_pi(lerp(self.theta)), lerp(self.kappa),
                 lerp(self.dkappa))
-
-    def kappa_at(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(kappa, dkappa) at many arc lengths (clamped), linearly interpolated."""
-        s_m = np.minimum(np.maximum(s_m, _ZERO), self._c_length)
-        return np.interp(s_m, self.s, self.kappa), np.interp(s_m, self.s, self.dkappa)
 
     def locate(self, north_m: float, east_m: float, s_hint_m: float, back_m: float = 150.0,
                ahead_m: float = 400.0) -> TrackPoint:
@@ -245,21 +225,14 @@ class PlannedTrack:
         return self._point(north_m, east_m, k, t, d2)
 
     def _nearest_in(self, n: float, e: float, i0: int, i1: int) -> tuple[int, float, float]:
-        an, ae = self.north[i0:i1], self.east[i0:i1]
-        dn, de = self._dn[i0:i1], self._de[i0:i1]
-        # n - an and e - ae once (0-d operands: see project_many): the same values as twice
-        pn, pe = np.array(n) - an, np.array(e) - ae
-        t = np.minimum(np.maximum((pn * dn + pe * de) / self._len2[i0:i1], _ZERO), _ONE)
-        rn, re = pn - t * dn, pe - t * de
-        d2 = rn * rn + re * re
-        j = int(d2.argmin())
-        return i0 + j, float(t[j]), float(d2[j])
+        return _nearest_segment(self.nodes, n, e, i0, i1)
 
     def _point(self, n: float, e: float, k: int, t: float, d2: float) -> TrackPoint:
         cross = (-(n - self._l_north[k]) * self._l_de[k] + (e - self._l_east[k]) * self._l_dn[k]) \
             / self._l_len[k]
         dist = math.sqrt(d2)
-        signed = math.copysign(dist, cross) if dist > 0.0 else 0.0
+        # (dist is NaN for a NaN position: NaN out, not 0)
+        signed = math.copysign(dist, cross) if dist > 0.0 else (0.0 if dist == 0.0 else math.nan)
         th, kap, dk = self._l_theta, self._l_kappa, self._l_dkappa
         return TrackPoint(self._s_list[k] + t * self._l_len[k], signed,
                           wrap_pi(th[k] + t * (th[k + 1] - th[k])),
@@ -306,36 +279,19 @@ class PlannedTrack:
         From each hint, s moves by the along-track offset of the point in the track's local
         frame, divided by (1 - kappa y) (the local scale of a curved track), at most 400 m
         a step; after `iterations` steps the error is measured at the final s. Fast
-        (vectorised interpolation) and exact on straights; on curves it converges for
+        (compiled, `project_point`) and exact on straights; on curves it converges for
         points closer to the track than its radius, as the predicted points are.
 
         Returns:
             Signed cross-track errors [m], positive right of the track.
         """
-        # The scalar operands are 0-d arrays (_ZERO, self._c_length, ...): numpy 2 takes a
-        # Python float through its slower scalar-promotion path, a 0-d float64 array through
-        # the array one; the values and the arithmetic are the same.
-        length, zero = self._c_length, _ZERO
-        s = np.minimum(np.maximum(np.asarray(s_hint_m, dtype=float), zero), length)
-        last, inv_ds = self._c_last, self._c_inv_ds
-        # 1-D takes and elementwise arithmetic only: for tens of points numpy's per-call cost
-        # is all there is, and 2-D gathers and broadcasts cost several times a 1-D op
-        s_nodes, ds, north, east, theta = self.s, self._ds, self.north, self.east, self.theta
-        for it in range(iterations + 1):
-            k = np.minimum((s * inv_ds).astype(np.intp), last)
-            t = (s - s_nodes.take(k)) / ds.take(k)
-            dn = north_m - (north.take(k) + t * self._dn.take(k))
-            de = east_m - (east.take(k) + t * self._de.take(k))
-            th = theta.take(k) + t * self._dth.take(k)
-            c, sn = np.cos(th), np.sin(th)
-            cross = de * c - dn * sn
-            if it == iterations:
-                break
-            kap = self.kappa.take(k) + t * self._dka.take(k)
-            scale = np.minimum(np.maximum(_ONE - kap * cross, _SCALE_MIN), _SCALE_MAX)
-            step = np.minimum(np.maximum((dn * c + de * sn) / scale, _STEP_MIN), _STEP_MAX)
-            s = np.minimum(np.maximum(s + step, zero), length)
-        return cross
+        # the kernel's array type: float64, C order, writable (a copy only where not so)
+        north_m = np.require(north_m, float, ("C", "W"))
+        east_m = np.require(east_m, float, ("C", "W"))
+        hints = np.require(np.broadcast_to(np.asarray(s_hint_m, dtype=float), north_m.shape),
+                           float, ("C", "W"))
+        return _project_all(self.nodes, self.inv_ds, self._last_seg, self.length_m,
+                            north_m, east_m, hints, iterations)
 
     def turn_at(self, s_m: float) -> TurnInfo | None:
         """The turn whose curved part contains s_m, if any."""
@@ -343,3 +299,67 @@ class PlannedTrack:
             if tr.start_s_m <= s_m <= tr.end_s_m:
                 return tr
         return None
+
+
+# The kernels are compiled when this module is imported (explicit signatures, from numba's
+# cache after the first time: docs/architecture.md, "Compiled kernels"), never in a control step.
+_NODES = "float64[:, ::1]"
+
+
+@njit(f"float64({_NODES}, float64, int64, float64, float64, float64, float64, int64)", cache=True)
+def project_point(nodes: np.ndarray, inv_ds: float, last: int, length: float, north: float,
+                  east: float, s: float, iterations: int) -> float:
+    """Signed cross-track error of one position by Newton steps from the hint s (compiled).
+
+    The rule of `PlannedTrack.project_many`: s moves by the point's along-track offset in
+    the track's local frame over (1 - kappa y), clamped to [0.3, 3], at most 400 m a step;
+    the error is measured at the final s.
+    """
+    s = min(max(s, 0.0), length)
+    cross = 0.0
+    for it in range(iterations + 1):
+        if s != s:          # NaN (from the position or the hint): no node index from it
+            return math.nan
+        k = min(int(s * inv_ds), last)
+        t = (s - nodes[N_S, k]) / nodes[N_DS, k]
+        dn = north - (nodes[N_NORTH, k] + t * nodes[N_DN, k])
+        de = east - (nodes[N_EAST, k] + t * nodes[N_DE, k])
+        th = nodes[N_THETA, k] + t * nodes[N_DTH, k]
+        c, sn = math.cos(th), math.sin(th)
+        cross = de * c - dn * sn
+        if it == iterations:
+            break
+        kap = nodes[N_KAPPA, k] + t * nodes[N_DKA, k]
+        scale = min(max(1.0 - kap * cross, 0.3), 3.0)
+        step = min(max((dn * c + de * sn) / scale, -400.0), 400.0)
+        s = min(max(s + step, 0.0), length)
+    return cross
+
+
+@njit(f"float64[::1]({_NODES}, float64, int64, float64, float64[::1], float64[::1], float64[::1],"
+      " int64)", cache=True)
+def _project_all(nodes: np.ndarray, inv_ds: float, last: int, length: float, north: np.ndarray,
+                 east: np.ndarray, hints: np.ndarray, iterations: int) -> np.ndarray:
+    out = np.empty(north.shape[0])
+    for i in range(north.shape[0]):
+        out[i] = project_point(nodes, inv_ds, last, length, north[i], east[i], hints[i], iterations)
+    return out
+
+
+@njit(f"Tuple((int64, float64, float64))({_NODES}, float64, float64, int64, int64)", cache=True)
+def _nearest_segment(nodes: np.ndarray, north: float, east: float, i0: int,
+                     i1: int) -> tuple[int, float, float]:
+    """(k, t, squared distance) of the segment k in [i0, i1) nearest to the position, t in
+    [0, 1] its foot's fraction along it (the first of equal distances), compiled."""
+    best_k, best_t, best_d2 = i0, 0.0, math.inf
+    for k in range(i0, i1):
+        dn, de = nodes[N_DN, k], nodes[N_DE, k]
+        pn, pe = north - nodes[N_NORTH, k], east - nodes[N_EAST, k]
+        t = min(max((pn * dn + pe * de) / max(dn * dn + de * de, 1e-12), 0.0), 1.0)
+        rn, re = pn - t * dn, pe - t * de
+        d2 = rn * rn + re * re
+        if d2 < best_d2:
+            best_k, best_t, best_d2 = k, t, d2
+    if best_d2 == math.inf:                 # a NaN position: NaN out, as numpy's argmin gives
+        return i0, math.nan, math.nan
+    return best_k, best_t, best_d2

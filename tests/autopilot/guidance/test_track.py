@@ -248,3 +248,21 @@ def test_segment_index_is_the_clamped_quotient():
         assert track._index(float(s)) == int(min(max(float(s) / track.ds_m, 0.0), len(track.s) - 2))
     with pytest.raises(ValueError):
         track._index(math.nan)
+
+
+def test_the_compiled_queries_take_any_float_input_and_pass_nan_on():
+    """The kernels (compiled with fixed signatures) get read-only, strided and integer input
+    converted, a scalar hint broadcast, and a NaN position gives NaN, never a wrong point."""
+    track = plan_track(wps((0, 0), (5000, 0), (5000, 5000)), DESIGN)
+    north = np.array([1000.0, 2000.0, 3000.0, 4000.0])[::2]        # strided
+    east = np.array([30.0, 30.0])
+    east.flags.writeable = False                                     # read-only
+    assert track.project_many(north, east, 0.0) == pytest.approx([30.0, 30.0])
+    assert track.project_many(np.array([1000, 2000]), np.array([30, 30]), np.array([900, 1900])) \
+        == pytest.approx([30.0, 30.0])
+    assert math.isnan(track.project_many(np.array([math.nan]), np.array([0.0]), 0.0)[0])
+    # on the turn (not the straight's closed form): the nearest-segment search itself
+    turn = track.turns[0]
+    n, e, *_ = track.at(0.5 * (turn.start_s_m + turn.end_s_m))
+    assert track.locate(n, e, turn.start_s_m).cross_m == pytest.approx(0.0, abs=1e-6)
+    assert math.isnan(track.locate(math.nan, e, turn.start_s_m).cross_m)

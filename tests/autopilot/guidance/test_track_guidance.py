@@ -172,3 +172,12 @@ def test_ilos_on_the_track_uses_its_direction_and_restarts_at_a_waypoint():
     assert g._y_int_m > 0.0
     g.update_track(TRACK, p, state(n, e), 0.1, active_index=2)
     assert g._y_int_m == pytest.approx(0.1 * 600.0 * 20.0 / (20.0 ** 2 + 600.0 ** 2))
+
+
+@pytest.mark.parametrize("bad", ["position", "s0", "speed"])
+def test_a_nan_in_the_prediction_gives_nan_errors_not_a_wrong_number(bad):
+    s = state(math.nan if bad == "position" else 1000.0, 20.0,
+              speed=math.nan if bad == "speed" else U)
+    errs = predict_track_errors(s, TRACK, math.nan if bad == "s0" else 1000.0, 40, 1.75,
+                                planned_rudder=True)
+    assert np.isnan(errs).all()
