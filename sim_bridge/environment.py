@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from autopilot.configio import ConfigError
 from autopilot.units import G_MPS2
@@ -216,49 +217,16 @@ class Environment:
         """`loads` from the state's numbers: water-relative u, v [m/s] and heading [rad].
 
         The simulator's per-step call: relative_wind, wind_loads (with
-        blendermann_coefficients) and wave_drift_loads inlined, their constant factors
-        computed once per (configuration, vessel) (`_constants`); every product is the
-        functions' own, in their order, so the loads are the same numbers
-        (tests/sim_bridge/test_environment.py).
+        blendermann_coefficients) and wave_drift_loads inlined in the compiled `_loads`,
+        their constant factors computed once per (configuration, vessel) (`_constants`);
+        every product is the functions' own, in their order, so the loads are the same
+        numbers (tests/sim_bridge/test_environment.py).
         """
-        k = self._constants(params)
-        cur_on, cur_speed, cur_dir, wind_on, wind_speed, wind_from, bow, stern, (
-            frontal, lateral, l_oa, half_rho_air, xf_over_loa), waves_on, wave_dir, heading_ref, (
-            wq, wqL, wcx, wcy, wcn) = k
-        if cur_on:
-            d = math.radians(cur_dir[0] + cur_dir[1] * math.sin(cur_dir[2] * t_s))
-            cn, ce = cur_speed * math.cos(d), cur_speed * math.sin(d)
-        else:
-            cn = ce = 0.0
-        psi = psi_rad
-        c, s = math.cos(psi), math.sin(psi)
-        x = y = n = 0.0
-        if wind_on:
-            # ground velocity in body axes = water-relative + current
-            ug = u_mps + cn * c + ce * s
-            vg = v_mps - cn * s + ce * c
-            # relative_wind
-            speed = wind_speed + self.gust_mps
-            rel = math.radians(wind_from[0] + wind_from[1] * math.sin(wind_from[2] * t_s)) - psi
-            ax = -speed * math.cos(rel) - ug
-            ay = -speed * math.sin(rel) - vg
-            va, gam = math.hypot(ax, ay), math.atan2(-ay, -ax)
-            # blendermann_coefficients and wind_loads
-            neg_c_dl, neg_c_dt, den_k = bow if abs(gam) <= 0.5 * math.pi else stern
-            den = 1.0 - den_k * math.sin(2.0 * gam) ** 2
-            c_y = neg_c_dt * math.sin(gam) / den
-            c_n = (xf_over_loa - 0.18 * (abs(gam) - 0.5 * math.pi)) * c_y
-            q = half_rho_air * va * va
-            x, y, n = x + q * frontal * (neg_c_dl * math.cos(gam) / den), y + q * lateral * c_y, \
-                n + q * lateral * l_oa * c_n
-        if waves_on:
-            chi = math.radians(wave_dir[0] + wave_dir[1] * math.sin(wave_dir[2] * t_s))
-            mu = chi if heading_ref else chi - psi
-            sm = math.sin(mu)
-            x, y, n = x + wq * math.cos(mu) * wcx, y + wq * sm * wcy, n + wqL * sm * wcn
+        x, y, n, cn, ce = _loads(self._constants(params), t_s, u_mps, v_mps, psi_rad,
+                                 self.gust_mps)
         return ExternalLoads(x, y, n, cn, ce)
 
-    def _constants(self, params: VesselParams) -> tuple:
+    def _constants(self, params: VesselParams) -> np.ndarray:
         """loads_of's constants for this configuration and vessel, computed again whenever
         either is another object than last time (both are frozen dataclasses)."""
         key = (self.cfg, params)
@@ -280,11 +248,59 @@ class Environment:
             q = 0.5 * params.principal.rho_kg_m3 * G_MPS2 * L * wv.amplitude_m * wv.amplitude_m
             wave = (q, q * L, cx, cy, cn)
         sin3 = lambda a: (a.mean_deg, a.amplitude_deg, a.omega_rad_s)  # noqa: E731
-        value = (cur.enabled, cur.speed_mps, sin3(cur.direction_to),
-                 w.enabled, w.speed_mps, sin3(w.direction_from),
-                 side(win.c_dl_bow), side(win.c_dl_stern),
-                 (win.frontal_area_m2, win.lateral_area_m2, l_oa, 0.5 * win.rho_air_kg_m3,
-                  win.centroid_forward_m / l_oa),
-                 wv.enabled, sin3(wv.encounter_angle), wv.reference == "heading", wave)
+        # in the order `_loads` unpacks them (flags as 1.0 / 0.0)
+        value = np.array((float(cur.enabled), cur.speed_mps, *sin3(cur.direction_to),
+                          float(w.enabled), w.speed_mps, *sin3(w.direction_from),
+                          *side(win.c_dl_bow), *side(win.c_dl_stern),
+                          win.frontal_area_m2, win.lateral_area_m2, l_oa, 0.5 * win.rho_air_kg_m3,
+                          win.centroid_forward_m / l_oa,
+                          float(wv.enabled), *sin3(wv.encounter_angle),
+                          float(wv.reference == "heading"), *wave), dtype=float)
         self._const_cache = (key, value)
         return value
+
+
+@njit("UniTuple(float64, 5)(float64[::1], float64, float64, float64, float64, float64)", cache=True)
+def _loads(k: np.ndarray, t_s: float, u_mps: float, v_mps: float, psi_rad: float,
+           gust_mps: float) -> tuple[float, float, float, float, float]:
+    """Environment.loads_of's numbers (compiled, docs/architecture.md "Compiled kernels"):
+    (X [N], Y [N], N [N m], current north, east [m/s]) from the constants k of `_constants`."""
+    (cur_on, cur_speed, cd0, cd1, cd2, wind_on, wind_speed, wf0, wf1, wf2,
+     bow_dl, bow_dt, bow_k, stern_dl, stern_dt, stern_k,
+     frontal, lateral, l_oa, half_rho_air, xf_over_loa,
+     waves_on, wd0, wd1, wd2, heading_ref, wq, wqL, wcx, wcy, wcn) = k
+    if cur_on != 0.0:
+        d = math.radians(cd0 + cd1 * math.sin(cd2 * t_s))
+        cn, ce = cur_speed * math.cos(d), cur_speed * math.sin(d)
+    else:
+        cn = ce = 0.0
+    psi = psi_rad
+    c, s = math.cos(psi), math.sin(psi)
+    x = y = n = 0.0
+    if wind_on != 0.0:
+        # ground velocity in body axes = water-relative + current
+        ug = u_mps + cn * c + ce * s
+        vg = v_mps - cn * s + ce * c
+        # relative_wind
+        speed = wind_speed + gust_mps
+        rel = math.radians(wf0 + wf1 * math.sin(wf2 * t_s)) - psi
+        ax = -speed * math.cos(rel) - ug
+        ay = -speed * math.sin(rel) - vg
+        va, gam = math.hypot(ax, ay), math.atan2(-ay, -ax)
+        # blendermann_coefficients and wind_loads
+        if abs(gam) <= 0.5 * math.pi:
+            neg_c_dl, neg_c_dt, den_k = bow_dl, bow_dt, bow_k
+        else:
+            neg_c_dl, neg_c_dt, den_k = stern_dl, stern_dt, stern_k
+        den = 1.0 - den_k * math.sin(2.0 * gam) ** 2
+        c_y = neg_c_dt * math.sin(gam) / den
+        c_n = (xf_over_loa - 0.18 * (abs(gam) - 0.5 * math.pi)) * c_y
+        q = half_rho_air * va * va
+        x, y, n = x + q * frontal * (neg_c_dl * math.cos(gam) / den), y + q * lateral * c_y, \
+            n + q * lateral * l_oa * c_n
+    if waves_on != 0.0:
+        chi = math.radians(wd0 + wd1 * math.sin(wd2 * t_s))
+        mu = chi if heading_ref != 0.0 else chi - psi
+        sm = math.sin(mu)
+        x, y, n = x + wq * math.cos(mu) * wcx, y + wq * sm * wcy, n + wqL * sm * wcn
+    return x, y, n, cn, ce

@@ -146,8 +146,10 @@ def _loads_by_the_functions(env: Environment, t_s: float, u: float, v: float, ps
 
 
 def test_loads_of_gives_the_functions_numbers_and_follows_config_and_vessel_changes():
-    """loads_of inlines the load functions with cached constants: bit for bit the functions'
-    numbers, also after the vessel or the configuration changes (the cache must follow)."""
+    """loads_of inlines the load functions with cached constants: the functions' numbers to
+    the last bit or two (the compiled kernel's hypot and x ** 2 are libm's, CPython's own
+    differ by an ulp), also after the vessel or the configuration changes (the cache must
+    follow: a stale constant would be off by far more)."""
     import dataclasses
 
     rng = np.random.default_rng(4)
@@ -166,5 +168,5 @@ def test_loads_of_gives_the_functions_numbers_and_follows_config_and_vessel_chan
             env.advance(t, 0.1)
             ld = env.loads_of(t, u, v, psi, params)
             assert (ld.x_n, ld.y_n, ld.n_nm, ld.current_north_mps, ld.current_east_mps) == \
-                _loads_by_the_functions(env, t, u, v, psi, params)
+                pytest.approx(_loads_by_the_functions(env, t, u, v, psi, params), rel=1e-14, abs=1e-12)
             assert env.loads(t, ShipState(u, v, 0.0, 0.0, 0.0, psi), params) == ld
