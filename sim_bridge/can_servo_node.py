@@ -170,6 +170,23 @@ class CanServoNode:
         self._drain(now_s)
         self._check_timeout(now_s)
         fault = self.fault_active(now_s)
+        self._move(dt, fault)
+        self._publish(now_s, fault)
+
+    def advance_servo(self, now_s: float, dt: float) -> None:
+        """Step the servo by dt [s] toward its present command, without reading the bus or
+        publishing (a part of a plant step before a command that has just arrived).
+
+        Args:
+            now_s: clock time [s] (for the injected fault in effect). dt: duration [s], >= 0.
+        """
+        self._move(dt, self.fault_active(now_s))
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block up to timeout_s [s] until a frame is waiting on the bus (then service())."""
+        return self._bus.wait(timeout_s)
+
+    def _move(self, dt: float, fault: Fault) -> None:
         before = self.servo.angle_rad
         if fault == "stuck":
             pass
@@ -179,7 +196,6 @@ class CanServoNode:
             self.servo.step(max(dt, 0.0))
         if dt > 0.0:
             self._speed_rad_s = (self.servo.angle_rad - before) / dt
-        self._publish(now_s, fault)
 
     def fileno(self) -> int | None:
         """The bus's descriptor, for a loop that waits on it (None: the interface has none);

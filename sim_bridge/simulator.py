@@ -51,6 +51,7 @@ class VesselSimulator:
         self._steps = 0
         self._yaw_accel = 0.0
         self._loads = CALM
+        self._x0 = self._x                  # the state at the start of the present step
 
     @property
     def t_s(self) -> float:
@@ -123,23 +124,41 @@ class VesselSimulator:
 
     def advance(self, rudder_command_rad: float) -> None:
         """`step` without building the new ShipState (read `state` or `state_values` after)."""
-        dt = self.dt_s
-        self.servo.command(rudder_command_rad)
-        d0, rate = self.servo.ramp(dt)
-        x = self._x
+        self.begin_step()
+        self.advance_part(rudder_command_rad, self.dt_s)
+        self.end_step()
+
+    def begin_step(self) -> None:
+        """Start a step of dt_s: the environment moves on (its draws) and the step's loads and
+        current are taken at the present state; they are held over the whole step, however
+        it is cut into parts (`advance_part`), as in one RK4 step."""
+        self._x0 = self._x
         if self.env is not None:
-            self.env.advance(self._t_s, dt)
+            x = self._x
+            self.env.advance(self._t_s, self.dt_s)
             loads_of = getattr(self.env, "loads_of", None)
             # Environment.loads_of: the same loads from the state's numbers (no ShipState)
-            ld = (loads_of(self._t_s, x[0], x[1], x[5], self.params) if loads_of is not None
-                  else self.env.loads(self._t_s, self.state, self.params))
-            self._loads = ld
+            self._loads = (loads_of(self._t_s, x[0], x[1], x[5], self.params) if loads_of is not None
+                           else self.env.loads(self._t_s, self.state, self.params))
         else:
-            ld = CALM
-        new = self._rk4(x[0], x[1], x[2], x[3], x[4], x[5], d0, rate,
-                        ld.x_n, ld.y_n, ld.n_nm, ld.current_north_mps, ld.current_east_mps, dt)
-        self._yaw_accel = (new[2] - x[2]) / dt
-        self._x = new
+            self._loads = CALM
+
+    def advance_part(self, rudder_command_rad: float, dt_s: float) -> None:
+        """Advance dt_s (> 0) of the step begun by `begin_step` with this rudder command: the
+        servo moves toward it for dt_s, the hull follows (one RK4 step of dt_s). A step may be
+        several parts (a command that arrives inside a step acts from then, sim_bridge.sitl's
+        free-running loop); their durations add up to dt_s. A part of 0 s changes nothing."""
+        if not dt_s > 0.0:
+            return
+        self.servo.command(rudder_command_rad)
+        d0, rate = self.servo.ramp(dt_s)
+        x, ld = self._x, self._loads
+        self._x = self._rk4(x[0], x[1], x[2], x[3], x[4], x[5], d0, rate,
+                            ld.x_n, ld.y_n, ld.n_nm, ld.current_north_mps, ld.current_east_mps, dt_s)
         self._state = None
+
+    def end_step(self) -> None:
+        """End the step begun by `begin_step`: time moves by dt_s, and r_dot is the step's."""
+        self._yaw_accel = (self._x[2] - self._x0[2]) / self.dt_s
         self._steps += 1
-        self._t_s = self._steps * dt
+        self._t_s = self._steps * self.dt_s

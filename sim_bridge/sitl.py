@@ -104,7 +104,7 @@ class ExternalServo:
     ArrayCommand is only recorded (the servo obeys it itself).
 
     Offers what SitlShip uses of a CanServoNode: angle_rad, servo.command_rad, stats,
-    timed_out, service(now_s, dt), limits, close().
+    timed_out, service(now_s, dt), advance_servo(now_s, dt), wait(timeout_s), limits, close().
 
     Args:
         bus: the open WireBus (can0). limits: the vessel's servo limits (plausibility).
@@ -153,6 +153,13 @@ class ExternalServo:
             return False
         return (cid.source_node_id == self._servo_id and cid.data_type_id == wire.DTID_ACTUATOR_STATUS) or \
             (cid.source_node_id == self._ap_id and cid.data_type_id == wire.DTID_ARRAY_COMMAND)
+
+    def advance_servo(self, now_s: float, dt: float) -> None:
+        """Nothing: the real servo moves in real time (CanServoNode's part of a step)."""
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block up to timeout_s [s] until a frame is waiting on the bus."""
+        return self._bus.wait(timeout_s)
 
     def service(self, now_s: float, dt: float) -> None:
         """Drain the bus (dt unused: the real servo moves in real time)."""
@@ -292,6 +299,26 @@ class SitlShip:
         """
         self._service_node(link_now_s, self.sim.dt_s)
         self.sim.step(self.node.angle_rad)
+        self.steps += 1
+
+    def begin_step(self, link_now_s: float) -> None:
+        """Start a plant step that the free-running loop cuts where commands arrive: the
+        node takes what arrived before the step (no movement), the plant takes the step's
+        loads. Then `advance_part` for each part and `end_step`."""
+        self._service_node(link_now_s, 0.0)
+        self.sim.begin_step()
+
+    def advance_part(self, link_now_s: float, dt: float) -> None:
+        """dt [s] of the step: the servo moves toward the command it has, the hull follows."""
+        if dt > 0.0:
+            try:
+                self.node.advance_servo(link_now_s, dt)
+            except Exception:   # noqa: BLE001  (as _service_node: counted, logged)
+                self.node_errors += 1
+            self.sim.advance_part(self.node.angle_rad, dt)
+
+    def end_step(self) -> None:
+        self.sim.end_step()
         self.steps += 1
 
     def _service_node(self, link_now_s: float, dt: float) -> None:
@@ -483,7 +510,7 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
             out.send(dataclasses.replace(nav, stamp_s=nav.stamp_s + offset) if offset else nav, ship.frame)
             truth.write(ship.truth_row())
             st.samples += 1
-        ship.step(now)
+        _paced_step(ship, clock, stop, wall0 + (ship.steps - k0 + 1) * period)
         if ship.t_s >= next_progress:
             next_progress += PROGRESS_EVERY_S
             log.info("t = %.0f s, lag %.3f s, CAN commands %d", ship.t_s, lag, ship.node.commands)
@@ -491,6 +518,40 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
     st.sim_s = ship.t_s
     st.wall_s = clock.now() - wall_start
     return st
+
+
+def _paced_step(ship: SitlShip, clock: Clock, stop: threading.Event, end_wall_s: float) -> None:
+    """One plant step over the wall time from now to end_wall_s, with each command acting
+    from the moment it arrives (docs/sitl.md, "Free-running"): the step is cut where a
+    frame arrives, at the simulated instant that maps to its wall time, so the autopilot's
+    command for the sample just sent acts after the link's latency times the speed-up, not a
+    whole step later. Behind the schedule (no wall time left) it is one part, with what
+    arrived before it.
+    """
+    dt = ship.sim.dt_s
+    w0 = clock.now()
+    ship.begin_step(w0)
+    done = 0.0
+    if end_wall_s > w0:
+        span = end_wall_s - w0
+        while not stop.is_set():
+            now = clock.now()
+            if now >= end_wall_s:
+                break
+            try:
+                got = ship.node.wait(min(end_wall_s - now, 0.05))
+            except CanBusError as err:
+                log.warning("servo bus: %s", err)
+                got = False
+                stop.wait(min(max(end_wall_s - clock.now(), 0.0), 0.01))
+            if got:
+                now = clock.now()
+                tau = min(dt * (now - w0) / span, dt)
+                ship.advance_part(now, tau - done)
+                done = max(done, tau)
+                ship.service_links(now)
+    ship.advance_part(clock.now(), dt - done)
+    ship.end_step()
 
 
 # -- lockstep over the links ---------------------------------------------------------------

@@ -293,3 +293,42 @@ def test_nav_output_sends_both_halves_of_a_sample_in_one_datagram():
     finally:
         out.close()
         rx.close()
+
+
+def test_a_free_running_step_applies_a_command_from_the_moment_it_arrives():
+    """sitl._paced_step cuts the plant step where a frame arrives: a command sent halfway
+    through the step's wall time moves the rudder for the second half of the step (not for
+    the whole step, nor only from the next one, which cost every free-running run a whole
+    step of extra delay)."""
+    import threading
+    import time
+
+    from autopilot.clock import MonotonicClock
+
+    sc = sitl.load_sim_scenario(PAPER)
+    node = _node("sitl-test-paced")
+    ship = sitl.SitlShip(sc, node)
+    sender = wire.open_can_bus("virtual", "sitl-test-paced")
+    clock, stop = MonotonicClock(), threading.Event()
+    # no frame: one part, the same numbers as the lockstep step
+    twin = sitl.SitlShip(sc, _node("sitl-test-paced-twin"))
+    sitl._paced_step(ship, clock, stop, clock.now() + 0.02)
+    twin.step(0.0)
+    assert ship.sim.state_values == twin.sim.state_values and ship.steps == twin.steps == 1
+
+    def command_later() -> None:
+        time.sleep(0.15)
+        msg = wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, 1.0)])   # full starboard
+        for f in wire.encode_transfer(msg, 10, 0, 8):
+            sender.send(f)
+
+    before = node.angle_rad
+    t = threading.Thread(target=command_later)
+    t.start()
+    sitl._paced_step(ship, clock, stop, clock.now() + 0.3)       # 0.1 s of ship time in 0.3 s
+    t.join()
+    moved = math.degrees(node.angle_rad - before)
+    # 5 deg/s for the part of the 0.1 s after the command: about 0.05 s (0.25 deg)
+    assert 0.05 < moved < 0.45
+    assert ship.sim.rudder_angle_rad == pytest.approx(node.angle_rad, abs=1e-12)
+    assert ship.sim.t_s == pytest.approx(0.2) and node.commands == 1
