@@ -70,13 +70,17 @@ def rate_table(cfg: AutopilotConfig) -> tuple[tuple[str, float], ...]:
     when telemetry is due), can_servo on a CAN frame; their rates here are the timers of
     what they do without input (timeouts, retries, the 50 Hz command, an input without a
     descriptor). A pass runs them in this order: a nav frame that moves the control clock
-    gets its control step in the same pass.
+    gets its control step in the same pass, after the servo feedback that is waiting and
+    before the ground-station work, so that the rudder command leaves first (telemetry due
+    in the same pass no longer waits in front of it; tools/bench_e2e.py did not resolve the
+    difference within its run-to-run spread); a ground station's command reaches the next
+    pass's control step.
     """
     return (
         ("nav", 10.0),                                   # nav input (on frames; timer: liveness)
-        ("gcs", 10.0),                                   # MAVLink links (on messages, telemetry due)
         ("can_servo", 100.0),                            # drain feedback, send due command
         ("control", 1.0 / cfg.controller.sample_s),      # mode step (control clock)
+        ("gcs", 10.0),                                   # MAVLink links (on messages, telemetry due)
         ("watch", 10.0),                                 # stopped control clock, alarms (wall clock)
     )
 

@@ -18,5 +18,5 @@ variants:
   default: []
   ilos: [controller.guidance.law=ilos, controller.heading.law=pid]
 report:
-  metrics: [max_overshoot_m, xte_rms_m, xte_max_m, rudder_saturated_fraction,
+  metrics: [max_overshoot_m, xte_rms_m, xte_max_m, track.rudder_at_limit_fraction,
             rudder_rms_deg, waypoints_reached, sim_time_s]
