@@ -335,13 +335,7 @@ class CanServoNode:
             if now_s >= self._next_status_s:
                 nxt = self._next_status_s + 1.0 / cfg.status_rate_hz
                 self._next_status_s = nxt if nxt > now_s else now_s + 1.0 / cfg.status_rate_hz
-            sign = 1.0 if cfg.starboard_positive else -1.0
-            # One Status object reused: building a pydronecan message costs more than
-            # encoding it (latency, docs/can.md section 8).
-            msg = self._status_msg
-            msg.position = sign * self.servo.angle_rad
-            msg.speed = sign * self._speed_rad_s
-            self._send(msg, cfg.status_priority, ("msg", wire.DTID_ACTUATOR_STATUS), "tx_status")
+            self._send_status()
         if now_s >= self._next_node_status_s:
             nxt = self._next_node_status_s + 1.0
             self._next_node_status_s = nxt if nxt > now_s else now_s + 1.0
@@ -350,6 +344,22 @@ class CanServoNode:
                                         wire.MODE_OPERATIONAL, code)
             self._send(msg, cfg.node_status_priority, ("msg", wire.DTID_NODE_STATUS),
                        "tx_node_status")
+
+    def publish_status(self, now_s: float) -> None:
+        """Publish a Status of the present angle now, beside the periodic ones (the SITL
+        simulator's free-running loop: one at each sample's instant, docs/sitl.md), unless
+        the injected fault is "silent"."""
+        if self.fault_active(now_s) != "silent":
+            self._send_status()
+
+    def _send_status(self) -> None:
+        sign = 1.0 if self.cfg.starboard_positive else -1.0
+        # One Status object reused: building a pydronecan message costs more than
+        # encoding it (latency, docs/can.md section 8).
+        msg = self._status_msg
+        msg.position = sign * self.servo.angle_rad
+        msg.speed = sign * self._speed_rad_s
+        self._send(msg, self.cfg.status_priority, ("msg", wire.DTID_ACTUATOR_STATUS), "tx_status")
 
     def _answer_node_info(self, cid: CanId, transfer_id: int, now_s: float) -> None:
         resp = wire.make_node_info_response(self.cfg.node_name, now_s - (self._t0_s or now_s),

@@ -321,6 +321,20 @@ class SitlShip:
         self.sim.end_step()
         self.steps += 1
 
+    def publish_feedback(self, link_now_s: float) -> None:
+        """The servo's Status of the rudder now, just before a sample goes out (free-running):
+        the autopilot's control step for the sample then takes the rudder at the sample's
+        instant, as in lockstep, where the node's Status schedule runs on simulated time. The
+        node's 20 Hz schedule runs on wall time here, which at 25x is one Status every 1.25 s
+        of ship time. A real servo (ExternalServo) publishes on its own."""
+        publish = getattr(self.node, "publish_status", None)
+        if publish is None:
+            return
+        try:
+            publish(link_now_s)
+        except Exception:   # noqa: BLE001  (as _service_node: counted, logged)
+            self.node_errors += 1
+
     def _service_node(self, link_now_s: float, dt: float) -> None:
         try:
             self.node.service(link_now_s, dt)
@@ -507,6 +521,7 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
             wall0, k0 = now, ship.steps
         if ship.at_sample:
             nav = ship.sample()
+            ship.publish_feedback(now)
             out.send(dataclasses.replace(nav, stamp_s=nav.stamp_s + offset) if offset else nav, ship.frame)
             truth.write(ship.truth_row())
             st.samples += 1
@@ -797,13 +812,14 @@ def run_sitl_process(args: argparse.Namespace) -> int:
             raise ConfigError(f"--speed {args.speed}: expected > 0")
         sc = load_sim_scenario(args.scenario, parse_sets(args.set))
         limits = load_vessel(sc.vessel_path).servo
-        # lockstep: no extra Status on each command (the autopilot reads the one of each plant
-        # step, sent before the next sample; one more would only cost a send)
+        # no extra Status on each command: the autopilot reads the one sent before each
+        # sample (lockstep: the node's schedule on simulated time; free-running: run_loop's
+        # publish at the sample), which gives the rudder at the sample's instant
         node_cfg = CanServoNodeConfig(node_id=args.node_id,
                                       autopilot_node_id=args.autopilot_node_id or None,
                                       actuator_id=args.actuator_id,
                                       command_timeout_s=args.command_timeout_s,
-                                      status_on_command=not args.lockstep)
+                                      status_on_command=False)
         control_period = args.control_period_s if args.control_period_s is not None else sc.controller_period_s
         if args.lockstep and not (control_period >= sc.controller_period_s - 1e-9
                                   and args.lockstep_timeout_s > 0.0):

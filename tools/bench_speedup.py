@@ -1,6 +1,6 @@
 """The largest free-running SITL speed that still agrees with lockstep: `hil_max_speedup`.
 
-    python tools/bench_speedup.py [--speeds 25,50,75,100,150,200] [--scenario FILE]   (prints JSON)
+    python tools/bench_speedup.py [--speeds 15,25,50,75,100,150,200] [--scenario FILE]   (prints JSON)
     python tools/bench.py --json --only hil_max_speedup
 
 The paper's mission (configs/scenarios/paper_prediction.yaml, about 3230 s of ship time) runs
@@ -14,8 +14,8 @@ the slowest, until one fails. A speed passes when, against lockstep,
 
 TEEF and TEER are reported beside (they are noise-sensitive: 2-4 % apart at 12x).
 Cost: one SITL run per speed tried, 3230 s / speed of wall time plus ~10 s of start-up each:
-about 4 minutes for 25, 50, 75, 100x, more when every speed passes; the machine's load
-changes the answer (reported with it).
+about 6 minutes for 15, 25 and 50x, more when more speeds pass; the machine's load changes
+the answer (reported with it).
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ from hil.scenario import load_scenario  # noqa: E402
 from hil.sitl import SitlError, run_sitl  # noqa: E402
 
 SCENARIO = REPO / "configs" / "scenarios" / "paper_prediction.yaml"
-SPEEDS = (25.0, 50.0, 75.0, 100.0, 150.0, 200.0)
+SPEEDS = (15.0, 25.0, 50.0, 75.0, 100.0, 150.0, 200.0)
 REL = 0.02                  # 2 %
 ABS_M = 1.0                 # or 1 m, for lengths
 MAX_LATE_FRACTION = 0.005   # 0.5 % of control steps

@@ -332,3 +332,5 @@ def test_a_free_running_step_applies_a_command_from_the_moment_it_arrives():
     assert 0.05 < moved < 0.45
     assert ship.sim.rudder_angle_rad == pytest.approx(node.angle_rad, abs=1e-12)
     assert ship.sim.t_s == pytest.approx(0.2) and node.commands == 1
+    for part in (node, twin.node, sender):
+        part.close()
