@@ -311,10 +311,7 @@ class SitlShip:
     def advance_part(self, link_now_s: float, dt: float) -> None:
         """dt [s] of the step: the servo moves toward the command it has, the hull follows."""
         if dt > 0.0:
-            try:
-                self.node.advance_servo(link_now_s, dt)
-            except Exception:   # noqa: BLE001  (as _service_node: counted, logged)
-                self.node_errors += 1
+            self._node_call("advance_servo", self.node.advance_servo, link_now_s, dt)
             self.sim.advance_part(self.node.angle_rad, dt)
 
     def end_step(self) -> None:
@@ -328,20 +325,21 @@ class SitlShip:
         node's 20 Hz schedule runs on wall time here, which at 25x is one Status every 1.25 s
         of ship time. A real servo (ExternalServo) publishes on its own."""
         publish = getattr(self.node, "publish_status", None)
-        if publish is None:
-            return
-        try:
-            publish(link_now_s)
-        except Exception:   # noqa: BLE001  (as _service_node: counted, logged)
-            self.node_errors += 1
+        if publish is not None:
+            self._node_call("publish_status", publish, link_now_s)
 
     def _service_node(self, link_now_s: float, dt: float) -> None:
+        self._node_call("service", self.node.service, link_now_s, dt)
+
+    def _node_call(self, name: str, call: Any, *args: float) -> None:
+        """call(*args) on the servo node, an exception counted and logged (the first five, then
+        every thousandth), never raised: no CAN input may stop the ship."""
         try:
-            self.node.service(link_now_s, dt)
-        except Exception:   # noqa: BLE001  (no CAN input may stop the ship; counted, logged)
+            call(*args)
+        except Exception:   # noqa: BLE001  (counted, logged)
             self.node_errors += 1
             if self.node_errors <= 5 or self.node_errors % 1000 == 0:
-                log.exception("servo node service failed (%d so far)", self.node_errors)
+                log.exception("servo node %s failed (%d so far)", name, self.node_errors)
 
     def truth_row(self) -> tuple:
         """The truth at the present time (TRUTH_COLUMNS, SI units)."""
@@ -537,10 +535,10 @@ def run_loop(ship: SitlShip, out: NavOutput, truth: TruthWriter, speed: float,
 
 def _paced_step(ship: SitlShip, clock: Clock, stop: threading.Event, end_wall_s: float) -> None:
     """One plant step over the wall time from now to end_wall_s, with each command acting
-    from the moment it arrives (docs/sitl.md, "Free-running"): the step is cut where a
-    frame arrives, at the simulated instant that maps to its wall time, so the autopilot's
-    command for the sample just sent acts after the link's latency times the speed-up, not a
-    whole step later. Behind the schedule (no wall time left) it is one part, with what
+    from the moment it arrives (docs/sitl.md, "Time": "A command acts when it arrives"): the
+    step is cut where a frame arrives, at the simulated instant that maps to its wall time,
+    so the autopilot's command for the sample just sent acts after the link's latency times
+    the speed-up, not a whole step later. Behind the schedule (no wall time left) it is one part, with what
     arrived before it.
     """
     dt = ship.sim.dt_s

@@ -108,6 +108,7 @@ class PlannedTrack:
         self._l_dn, self._l_de, self._l_len = self._dn.tolist(), self._de.tolist(), self._len.tolist()
         self._s_list = s.tolist()           # scalar access without numpy scalars (hot path)
         self._last_seg = len(s) - 2         # _index's upper bound
+        self._length_m = float(s[-1])       # (read by every prediction: once, not per step)
         self.inv_ds = 1.0 / self.ds_m
         # one C-contiguous array of the node and segment values for the compiled kernels
         # (rows N_*: segment rows hold the difference to the next node, 0 at the last node)
@@ -164,7 +165,7 @@ class PlannedTrack:
 
     @property
     def length_m(self) -> float:
-        return float(self.s[-1])
+        return self._length_m
 
     @property
     def end_s_m(self) -> float:

@@ -295,41 +295,50 @@ def test_nav_output_sends_both_halves_of_a_sample_in_one_datagram():
         rx.close()
 
 
-def test_a_free_running_step_applies_a_command_from_the_moment_it_arrives():
-    """sitl._paced_step cuts the plant step where a frame arrives: a command sent halfway
-    through the step's wall time moves the rudder for the second half of the step (not for
-    the whole step, nor only from the next one, which cost every free-running run a whole
-    step of extra delay)."""
-    import threading
-    import time
+class _SteppingClock:
+    """Wall time that moves by step_s at every look, no sleeping; `hook` runs once, when the
+    time first reaches hook_at_s (a frame "arriving" then)."""
 
-    from autopilot.clock import MonotonicClock
+    def __init__(self, step_s: float, hook_at_s: float = math.inf, hook=None) -> None:
+        self._k, self._step, self._hook_at, self._hook = 0, step_s, hook_at_s, hook
+
+    def now(self) -> float:
+        t = self._k * self._step
+        self._k += 1
+        if self._hook is not None and t >= self._hook_at - 1e-12:
+            self._hook()
+            self._hook = None
+        return t
+
+
+def test_a_free_running_step_applies_a_command_from_the_moment_it_arrives():
+    """sitl._paced_step cuts the plant step where a frame arrives: a command that arrives at
+    0.18 of a 0.3 s wall-time slot (0.06 s of the 0.1 s step) moves the rudder for the last
+    0.04 s of the step (not for the whole step, nor only from the next one, which cost every
+    free-running run a whole step of extra delay)."""
+    import threading
 
     sc = sitl.load_sim_scenario(PAPER)
     node = _node("sitl-test-paced")
     ship = sitl.SitlShip(sc, node)
     sender = wire.open_can_bus("virtual", "sitl-test-paced")
-    clock, stop = MonotonicClock(), threading.Event()
+    stop = threading.Event()
     # no frame: one part, the same numbers as the lockstep step
     twin = sitl.SitlShip(sc, _node("sitl-test-paced-twin"))
-    sitl._paced_step(ship, clock, stop, clock.now() + 0.02)
+    sitl._paced_step(ship, _SteppingClock(0.03), stop, 0.02)
     twin.step(0.0)
     assert ship.sim.state_values == twin.sim.state_values and ship.steps == twin.steps == 1
 
-    def command_later() -> None:
-        time.sleep(0.15)
+    def command() -> None:
         msg = wire.make_array_command([(0, wire.COMMAND_TYPE_UNITLESS, 1.0)])   # full starboard
         for f in wire.encode_transfer(msg, 10, 0, 8):
             sender.send(f)
 
     before = node.angle_rad
-    t = threading.Thread(target=command_later)
-    t.start()
-    sitl._paced_step(ship, clock, stop, clock.now() + 0.3)       # 0.1 s of ship time in 0.3 s
-    t.join()
+    # looks at 0.03, 0.06, ...: the frame is sent at the look of 0.15, read at 0.18
+    sitl._paced_step(ship, _SteppingClock(0.03, 0.15, command), stop, 0.3)
     moved = math.degrees(node.angle_rad - before)
-    # 5 deg/s for the part of the 0.1 s after the command: about 0.05 s (0.25 deg)
-    assert 0.05 < moved < 0.45
+    assert moved == pytest.approx(5.0 * 0.04, rel=1e-9)           # 5 deg/s for 0.04 s
     assert ship.sim.rudder_angle_rad == pytest.approx(node.angle_rad, abs=1e-12)
     assert ship.sim.t_s == pytest.approx(0.2) and node.commands == 1
     for part in (node, twin.node, sender):
