@@ -414,7 +414,10 @@ def test_gcs_loss_in_auto_takes_fs_action(boat_factory, action, mode):
     mark = b.mark()
     b.client.heartbeat()
     assert b.wait_text("GCS Failsafe Cleared", 3.0, mark) is not None
-    assert b.mode() == mode and b.status(GCS_LINK)               # the mode stays: ArduPilot's rule
+    # the link's health first: one heartbeat keeps it healthy for FS_GCS_TIMEOUT (2 s), and the
+    # next SYS_STATUS (1 Hz) comes within ~1 s of the text; read after the next HEARTBEAT
+    # (another 1 s at most) it could come after the 2 s (seen once in CI)
+    assert b.status(GCS_LINK) and b.mode() == mode               # the mode stays: ArduPilot's rule
     assert b.mission_intact()
     rc, bad = b.close()
     assert rc == 0 and bad == 0, b.v.log_text()[-3000:]
