@@ -99,13 +99,25 @@ def vehicle(tmp_path):
 
 
 def check_position(client: Client, timeout_s: float = 10.0):
-    m = client.recv("GLOBAL_POSITION_INT", timeout_s)
-    assert m is not None, "no GLOBAL_POSITION_INT"
-    north_err_m = (m.lat * 1e-7 - LAT) * 111_320.0
-    east_err_m = (m.lon * 1e-7 - LON) * 111_320.0 * math.cos(math.radians(LAT))
-    assert math.hypot(north_err_m, east_err_m) < 1.0, (m.lat, m.lon)
-    assert abs(m.hdg - HEADING_DEG * 100.0) <= 10.0, m.hdg       # cdeg: within 0.1 deg
-    return m
+    """The first GLOBAL_POSITION_INT that carries a heading: position within 1 m, heading 0.1 deg.
+
+    RMC arrives one datagram before HDT, so when the feed starts (or resumes) one 10 Hz
+    report may carry the position with the heading still unknown (hdg 65535, as the
+    message defines it). Such reports are checked for their position and skipped.
+    """
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        m = client.recv("GLOBAL_POSITION_INT", left)
+        if m is None:
+            break
+        north_err_m = (m.lat * 1e-7 - LAT) * 111_320.0
+        east_err_m = (m.lon * 1e-7 - LON) * 111_320.0 * math.cos(math.radians(LAT))
+        assert math.hypot(north_err_m, east_err_m) < 1.0, (m.lat, m.lon)
+        if m.hdg == 65535:
+            continue
+        assert abs(m.hdg - HEADING_DEG * 100.0) <= 10.0, m.hdg       # cdeg: within 0.1 deg
+        return m
+    raise AssertionError("no GLOBAL_POSITION_INT with a heading")
 
 
 def nav_stats_from_log(text: str) -> dict:
