@@ -69,6 +69,10 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec("GUID_USE_BETA", "controller.guidance.use_sideslip", is_int=True, doc="0/1"),
     ParamSpec("GUID_BETA_DRFT", "controller.guidance.sideslip_drift_from", choices=("plan", "yaw_rate"),
               doc="turn drift cleared from the sideslip filter: 0 plan, 1 yaw rate"),
+    ParamSpec("GUID_TRN_RSV", "controller.guidance.turn_reserve", is_int=True,
+              doc="rudder reserve: re-plan a turn gentler where the sea takes the rudder, 0/1"),
+    ParamSpec("GUID_TRN_RSVF", "controller.guidance.turn_reserve_turn_factor",
+              doc="rudder reserve: what the sea takes in a turn per what it takes on a straight"),
     ParamSpec("ILOS_LOOKAHD", "controller.guidance.ilos_lookahead_m", doc="ILOS Delta [m]"),
     ParamSpec("ILOS_SIGMA", "controller.guidance.ilos_integral_gain", doc="ILOS sigma"),
     # heading control (ADRC, paper Eq. 13, 14, 23, 24)

@@ -96,4 +96,5 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     arr[:, i] = np.degrees((arr[:, i] + math.pi) % (2.0 * math.pi) - math.pi)
     track = {name: arr[:, i] for i, name in enumerate(TRACK_COLUMNS)}
     return RunResult(scenario, cfg, track, wall, reached, finish_t is not None,
-                     sim.params.principal.length_m, rate_limited / max(steps, 1))
+                     sim.params.principal.length_m, rate_limited / max(steps, 1),
+                     tuple(ctl.replans))

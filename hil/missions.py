@@ -32,7 +32,7 @@ MAX_DRAWS = 1000            # rejected draws before giving up on one mission
 # at 5-7 m/s (the ship loses 30-50 % of its speed in hard turns). Half the service speed
 # (3.6 m/s, the bound before) cut such runs short of their last waypoint. A run ends soon
 # after the last waypoint anyway, so a generous bound only costs time when the ship fails.
-DURATION_SPEED_MPS = 2.0
+DURATION_SPEED_MPS = 1.0
 DURATION_MARGIN_S = 600.0
 ROUND_DECIMALS = 1          # waypoints rounded to 0.1 m: short, exact --set strings
 

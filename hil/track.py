@@ -7,7 +7,7 @@ scores and hil.report writes. The true lumped disturbance is computed here once,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -29,6 +29,10 @@ class RunResult:
     finished: bool
     vessel_length_m: float
     controller_rate_limited_fraction: float
+    # the controller's rudder-reserve re-plans (autopilot.control.path_controller.TurnReplan),
+    # so the scoring replays the track it sailed (hil.track_metrics.planned_track_of)
+    turn_replans: tuple[Any, ...] = ()
+    turn_replan_start: tuple[float | None, float] = (None, 0.0)   # the plan's start heading, assist
 
 
 Num = TypeVar("Num", float, np.ndarray)

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.control.path_controller import PlannedTrack, planned_track
+from autopilot.control.path_controller import PlannedTrack, planned_track, replay_replans
 from autopilot.types import Waypoint
 from hil.track import RunResult
 
@@ -53,8 +53,16 @@ PASS_SLACK_M = 200.0
 
 
 def planned_track_of(result: RunResult) -> PlannedTrack:
-    """The planned track of the run's waypoints and controller configuration."""
-    return planned_track(result.controller, [Waypoint(n, e) for n, e in result.scenario.waypoints])
+    """The planned track of the run's waypoints and controller configuration.
+
+    With the rudder reserve's re-plans (guidance.turn_reserve) the track the controller
+    sailed: its plan at the start with each logged re-plan applied in order.
+    """
+    wps = [Waypoint(n, e) for n, e in result.scenario.waypoints]
+    if result.turn_replans:
+        heading, assist = result.turn_replan_start
+        return replay_replans(result.controller, wps, result.turn_replans, heading, assist)
+    return planned_track(result.controller, wps)
 
 
 def progress(track: PlannedTrack, north_m: np.ndarray, east_m: np.ndarray,

@@ -5,6 +5,9 @@ call: the same code everywhere, with time passed in as `dt`.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Any, Literal, Sequence
@@ -22,9 +25,15 @@ from autopilot.guidance.planner import plan_track
 from autopilot.guidance.prediction import PredictionInput
 from autopilot.guidance.track import PlannedTrack, TrackWarning
 from autopilot.guidance.track_guidance import make_track_guidance
+from autopilot.guidance.turn_reserve import ReserveEstimate, turn_scale, turn_taken_rad
 from autopilot.guidance.turns import TurnDesign
 from autopilot.types import NavState, ServoLimits, Waypoint
 from autopilot.units import wrap_pi
+
+log = logging.getLogger(__name__)
+
+TURN_REPLAN_LOG = "turn re-plan: "
+RESERVE_HOLD_M = 100.0       # a re-planned turn starts at least this far ahead of the ship
 
 
 @dataclass(frozen=True)
@@ -113,8 +122,96 @@ def planned_track(cfg: ControllerConfig, waypoints: Sequence[Waypoint],
     """The track PathController plans for these waypoints with configuration cfg.
 
     For scoring and plots (hil.track_metrics): the same planner, whatever `guidance.track`.
+    With `guidance.turn_reserve` the controller re-plans turns as it sails (`PathController.
+    track` at the end of a run is the track it sailed); this is the plan at the start.
     """
     return plan_track(waypoints, turn_design(cfg), start_heading_rad)
+
+
+@dataclass(frozen=True)
+class TurnReplan:
+    """One turn re-planned for the rudder reserve (diagnostics, logs, scoring)."""
+
+    index: int              # waypoint index of the turn
+    scale: float            # every rudder of its design divided by this
+    s_m: float              # the ship's arc length on the track when it was decided
+    radius_m: float         # the radius it got (after fitting)
+    before_radius_m: float  # the radius it had
+    taken_deg: float        # the rudder the sea takes toward the turn's side (worst so far)
+    std_deg: float          # the waves' spread of the applied rudder
+
+
+def replan_turn(waypoints: Sequence[Waypoint], base: TurnDesign, track: PlannedTrack,
+                designs: dict[int, TurnDesign], index: int, s_m: float,
+                start_heading_rad: float | None = None, assist_sign: float = 0.0) -> PlannedTrack | None:
+    """`track` with the turn at waypoint `index` re-planned from arc length s_m on (the ship's).
+
+    Every turn already begun at s_m keeps its pieces (fitted ones by their radius); the
+    turn at `index` and the ones after are planned with `designs` (the rudder reserve's
+    per-turn designs), the turn starting at least RESERVE_HOLD_M ahead of s_m.
+    Returns None when that is not possible without changing the track behind s_m.
+    """
+    behind = [t for t in track.turns if t.start_s_m <= s_m]
+    fixed = {t.index: t.radius_m for t in behind if t.index >= 1 and t.fitted}
+    new = plan_track(waypoints, base, start_heading_rad, start_assist_sign=assist_sign,
+                     designs=designs, fixed_radii=fixed, hold_s_m=s_m + RESERVE_HOLD_M,
+                     hold_index=index)
+    if len(new.turns) <= len(behind) or any(
+            a.index != b.index or abs(a.start_s_m - b.start_s_m) > 1e-6
+            or abs(a.end_s_m - b.end_s_m) > 1e-6 for a, b in zip(behind, new.turns)):
+        return None
+    turn = new.turns[len(behind)]
+    if turn.index != index or turn.start_s_m < s_m + RESERVE_HOLD_M - 1e-6:
+        return None
+    return new
+
+
+def parse_turn_replans(log_text: str) -> tuple[tuple["TurnReplan", ...], float | None, float]:
+    """The re-plans an autopilot log holds (those of its last plan: the same start heading
+    and assist sign as the last one), with the start heading and assist sign they need.
+
+    Returns:
+        (re-plans in order, start_heading_rad, assist_sign); ((), None, 0.0) without any.
+    """
+    found: list[dict[str, Any]] = []
+    for line in log_text.splitlines():
+        _, marker, rest = line.partition(TURN_REPLAN_LOG)
+        if not marker:
+            continue
+        try:
+            found.append(json.loads(rest))
+        except ValueError:
+            continue
+    if not found:
+        return (), None, 0.0
+    fields = {f.name for f in dataclasses.fields(TurnReplan)}
+    last = found[-1]
+    same = [d for d in found if d.get("start_heading_rad") == last.get("start_heading_rad")
+            and d.get("assist_sign") == last.get("assist_sign")]
+    return (tuple(TurnReplan(**{k: v for k, v in d.items() if k in fields}) for d in same),
+            last.get("start_heading_rad"), float(last.get("assist_sign") or 0.0))
+
+
+def replay_replans(cfg: ControllerConfig, waypoints: Sequence[Waypoint],
+                   replans: Sequence["TurnReplan"], start_heading_rad: float | None = None,
+                   assist_sign: float = 0.0) -> PlannedTrack:
+    """The track a controller sailed: its plan at the start with its re-plans applied in order.
+
+    For scoring (hil.track_metrics) from the re-plans a run logged (PathController.replans,
+    the autopilot's "turn re-plan" log lines in SITL). A re-plan that no longer applies
+    (another start) is skipped.
+    """
+    base = turn_design(cfg)
+    track = plan_track(waypoints, base, start_heading_rad, start_assist_sign=assist_sign)
+    designs: dict[int, TurnDesign] = {}
+    for rp in replans:
+        trial = dict(designs)
+        trial[rp.index] = base.scaled(rp.scale)
+        new = replan_turn(waypoints, base, track, trial, rp.index, rp.s_m, start_heading_rad,
+                          assist_sign)
+        if new is not None:
+            track, designs = new, trial
+    return track
 
 
 class PathController:
@@ -141,6 +238,13 @@ class PathController:
         self._s_m = 0.0
         self._start_heading: float | None = None
         self._last_heading: HeadingOutput | None = None
+        # rudder reserve (guidance.turn_reserve): per turn its own design, and the straight's stats
+        self._plan_assist = 0.0
+        self._turn_designs: dict[int, TurnDesign] = {}
+        self._reserve_decided: set[int] = set()
+        self._reserve = ReserveEstimate(cfg.guidance.turn_reserve_filter_s,
+                                        cfg.guidance.turn_reserve_settle_s)
+        self.replans: list[TurnReplan] = []
 
     @property
     def planned(self) -> bool:
@@ -201,8 +305,69 @@ class PathController:
 
     def _plan(self, start_heading_rad: float | None) -> None:
         assert self.path is not None
+        self._plan_assist = self._assist_sign()
+        self._turn_designs = {}
+        self._reserve_decided = set()
+        self.replans = []
         self.track = (plan_track(self.path.waypoints, turn_design(self.cfg), start_heading_rad,
-                                 start_assist_sign=self._assist_sign()) if self.planned else None)
+                                 start_assist_sign=self._plan_assist) if self.planned else None)
+
+    def _turn_reserve_step(self, nav_heading_rad: float, rudder_applied_rad: float, dt: float) -> None:
+        """Follow the reserve; lead_m before the next turn, re-plan it if the sea leaves too little.
+
+        docs/controller.md, "Rudder reserve". Once per turn, after `turn_reserve_settle_s`
+        of following; a turn that starts less than RESERVE_HOLD_M ahead when that comes
+        is sailed as planned. The track behind the ship is kept exactly.
+        """
+        assert self.track is not None and self.path is not None
+        g = self.cfg.guidance
+        est = self._reserve
+        last = self._last_heading
+        if last is not None:
+            est.update(nav_heading_rad, -last.f_hat_rad_s2 / self.cfg.heading.b0_per_s2,
+                       rudder_applied_rad, dt)
+        s = self._s_m
+        nxt = next((t for t in self.track.turns if t.index >= 1 and t.start_s_m > s), None)
+        if (nxt is None or nxt.index in self._reserve_decided or est.weight_s < g.turn_reserve_settle_s
+                or nxt.start_s_m - s > g.turn_reserve_lead_m):
+            return
+        if nxt.start_s_m - s < RESERVE_HOLD_M:
+            self._reserve_decided.add(nxt.index)          # too close: sailed as planned
+            return
+        stats = est
+        self._reserve_decided.add(nxt.index)
+        base = turn_design(self.cfg)
+        entry = self.path.leg_to(nxt.index).theta_rad
+        taken = turn_taken_rad(stats, entry, nxt.turn_rad, nxt.fitted)
+        taken *= g.turn_reserve_turn_factor if taken > 0.0 else 1.0
+        scale = turn_scale(nxt.turn_rad, taken, stats.std_rad,
+                           math.radians(self.cfg.rudder.angle_max_deg),
+                           max(base.peak_rudder_rad, base.least_peak_rudder_rad),
+                           g.turn_reserve_sigmas, math.radians(g.turn_reserve_margin_deg),
+                           g.turn_reserve_max_scale)
+        if scale <= 1.02:
+            return
+        designs = dict(self._turn_designs)
+        designs[nxt.index] = base.scaled(scale)
+        new = replan_turn(self.path.waypoints, base, self.track, designs, nxt.index, s,
+                          self._start_heading, self._plan_assist)
+        if new is None:
+            log.warning("rudder reserve: WP%d re-plan refused (it would change the track behind "
+                        "the ship or start behind it)", nxt.index)
+            return
+        turn = next(t for t in new.turns if t.index == nxt.index)
+        self.track = new
+        self._turn_designs = designs
+        rp = TurnReplan(nxt.index, scale, s, turn.radius_m, nxt.radius_m,
+                        math.degrees(taken), math.degrees(stats.std_rad))
+        self.replans.append(rp)
+        log.info("rudder reserve: WP%d turn re-planned with rudders / %.2f: R %.0f -> %.0f m "
+                 "(the sea takes %.1f deg on its side, waves +- %.1f deg)", rp.index, rp.scale,
+                 rp.before_radius_m, rp.radius_m, rp.taken_deg, rp.std_deg)
+        # one machine-readable line per re-plan: SITL's scoring replays them (hil.sitl.run)
+        log.info("%s%s", TURN_REPLAN_LOG, json.dumps(
+            {**dataclasses.asdict(rp), "start_heading_rad": self._start_heading,
+             "assist_sign": self._plan_assist}))
 
     def _assist_sign(self) -> float:
         """The way the observed steady disturbance turns the ship (+1 starboard, -1 port, 0).
@@ -307,6 +472,8 @@ class PathController:
         assert self.track is not None and self.path is not None
         point = self.track.locate(nav.north_m, nav.east_m, self._s_m)
         self._s_m = point.s_m
+        if self.cfg.guidance.turn_reserve:
+            self._turn_reserve_step(nav.heading_rad, rudder_applied_rad, dt)
         reached = self._advance(nav)
         state = self._prediction_input(nav, rudder_applied_rad)
         if self.cfg.guidance.law == "backstepping":

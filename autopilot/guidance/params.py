@@ -41,6 +41,23 @@ class GuidanceParams:
     turn_peak_rudder_deg: float = 20.0       # the most the design turn's transitions ask for
     turn_least_arc_rudder_deg: float = 15.0  # the least radius (short legs) ...
     turn_least_peak_rudder_deg: float = 25.0  # ... and its transitions' peak rudder
+    # Rudder reserve (autopilot.guidance.turn_reserve; docs/controller.md, "Rudder reserve"):
+    # the rudder the disturbance takes (observer) and the waves' spread (applied rudder),
+    # followed all along; a turn toward the side where less than its peak rudder is left,
+    #   limit - margin - sigmas * std - (mean toward the turn's side),
+    # is re-planned ahead of the ship, lead_m before its start, with every rudder of its
+    # design divided by the shortfall (at most max_scale).
+    turn_reserve: bool = False
+    turn_reserve_sigmas: float = 2.0
+    turn_reserve_margin_deg: float = 2.0
+    turn_reserve_settle_s: float = 120.0     # followed this long before any decision
+    turn_reserve_filter_s: float = 60.0      # low-pass of the mean and the spread
+    turn_reserve_lead_m: float = 3000.0      # decided this far before the turn's planned start
+    turn_reserve_max_scale: float = 3.0
+    # the sea takes more in a turn than on a straight at the same heading: the ship loses
+    # 30-50 % of its speed and the rudder's force with it (yaw moments of wind, waves and
+    # current do not fall as fast): what the straights showed is multiplied by this
+    turn_reserve_turn_factor: float = 1.0
     # Drift angle in a turn per unit curvature, beta_turn = -D kappa [m] (course = heading +
     # beta; the hull sails crabwise, bow inside the turn). Fed forward on the planned track
     # so the sideslip filter only has to follow the rest (current, wind). 0 = off.
@@ -98,6 +115,16 @@ class GuidanceParams:
                 and self.turn_peak_rudder_deg <= self.turn_least_peak_rudder_deg):
             raise ConfigError("turn rudders: expected 0 < arc < peak <= least peak <= 45 and "
                               "arc <= least arc < least peak [deg]")
+        if self.turn_reserve_sigmas < 0.0 or self.turn_reserve_margin_deg < 0.0:
+            raise ConfigError("turn_reserve_sigmas and turn_reserve_margin_deg must be >= 0")
+        if self.turn_reserve_settle_s <= 0.0 or self.turn_reserve_filter_s <= 0.0:
+            raise ConfigError("turn_reserve_settle_s and turn_reserve_filter_s must be > 0")
+        if self.turn_reserve_lead_m <= 0.0:
+            raise ConfigError(f"turn_reserve_lead_m={self.turn_reserve_lead_m}: expected > 0")
+        if not 1.0 <= self.turn_reserve_turn_factor <= 3.0:
+            raise ConfigError(f"turn_reserve_turn_factor={self.turn_reserve_turn_factor}: expected 1..3")
+        if not 1.0 <= self.turn_reserve_max_scale <= 10.0:
+            raise ConfigError(f"turn_reserve_max_scale={self.turn_reserve_max_scale}: expected 1..10")
         if self.sideslip_filter_s < 0.0:
             raise ConfigError(f"sideslip_filter_s={self.sideslip_filter_s}: expected >= 0")
         if self.ilos_integration_band_m <= 0.0:

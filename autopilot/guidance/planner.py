@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -231,7 +231,9 @@ def _start_join(start: tuple[float, float], heading_rad: float, target: tuple[fl
 
 def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
                start_heading_rad: float | None = None, runout_m: float = RUNOUT_M,
-               start_assist_sign: float = 0.0) -> PlannedTrack:
+               start_assist_sign: float = 0.0, designs: Mapping[int, TurnDesign] | None = None,
+               fixed_radii: Mapping[int, float] | None = None,
+               hold_s_m: float = 0.0, hold_index: int = 1) -> PlannedTrack:
     """Plan the track through `waypoints` (the first is the start).
 
     Args:
@@ -242,6 +244,15 @@ def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
         runout_m: straight track beyond the final waypoint along the last leg [m].
         start_assist_sign: the way a steady disturbance turns the ship now (+1 starboard,
             -1 port, 0 unknown), which the start turn prefers when it is not much longer.
+        designs: per inner waypoint index, its own turn design instead of `design` (the
+            rudder reserve of autopilot.guidance.turn_reserve: a gentler turn where the sea
+            takes much of the rudder on that side).
+        fixed_radii: per inner waypoint index, a fitted turn laid at exactly this radius,
+            claiming its whole tangent lengths before any share (a re-plan keeps the turns
+            already sailed as they were). Ignored for a turn it no longer fits.
+        hold_s_m: no turn at waypoint index >= hold_index (other than a fixed one) starts
+            before this arc length [m] (a re-plan ahead of the ship); a turn whose entry
+            does not fit after it overshoots and rejoins.
     Returns:
         The sampled track with its turns, passing points and warnings.
     Raises:
@@ -273,26 +284,38 @@ def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
                for j in range(len(poly) - 1)]
     inner = range(1, len(poly) - 1)
     deltas = {i: wrap_pi(thetas[i] - thetas[i - 1]) for i in inner}
+    designs = dict(designs or {})
+    fixed = dict(fixed_radii or {})
+    dsg = {i: designs.get(i, design) for i in inner}
     preferred = {}
     for i in inner:
         acc = waypoints[i].acceptance_m
-        preferred[i] = (_radius_for_wheel_over(deltas[i], acc, design) if acc and acc > 0.0
-                        else design.design_radius_m)
-    want = {i: _tangents(deltas[i], preferred[i], design) for i in inner}
+        preferred[i] = fixed.get(i) or (_radius_for_wheel_over(deltas[i], acc, dsg[i])
+                                        if acc and acc > 0.0 else dsg[i].design_radius_m)
+    want = {i: _tangents(deltas[i], preferred[i], dsg[i]) for i in inner}
     share_out: dict[int, float] = {}
     for j, length in enumerate(lengths):     # leg j runs from poly[j] to poly[j + 1]
         # a turn that cannot be a tangent turn (inf) overshoots and claims no share
         out_j = want[j][1] if j in want and math.isfinite(want[j][1]) else 0.0
         in_j = want[j + 1][0] if (j + 1) in want and math.isfinite(want[j + 1][0]) else 0.0
         demand = out_j + in_j
-        share_out[j] = out_j * (1.0 if demand <= length else length / demand)
+        if j in fixed:                       # laid as it was: its whole exit first
+            share_out[j] = out_j
+        elif (j + 1) in fixed:
+            share_out[j] = min(out_j, max(length - in_j, 0.0))
+        else:
+            share_out[j] = out_j * (1.0 if demand <= length else length / demand)
     waypoint_s = [0.0]
     prev_end_s = chain.s
-    least = design.least_radius_m
     for i in inner:
+        design_i = dsg[i]
+        least = design_i.least_radius_m
         corner = poly[i]
         t_in_dir = (math.cos(thetas[i - 1]), math.sin(thetas[i - 1]))
         room_in = (corner[0] - chain.n) * t_in_dir[0] + (corner[1] - chain.e) * t_in_dir[1]
+        # the room the entry may use: not before hold_s_m (chain is on the straight to corner)
+        room_entry = (room_in if i in fixed or i < hold_index
+                      else room_in - max(hold_s_m - chain.s, 0.0))
         delta = deltas[i]
         turn_start_s = chain.s
         radius = None
@@ -300,13 +323,16 @@ def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
             chain.line_to_along(room_in)
             waypoint_s.append(chain.s)
             continue
-        if abs(delta) <= MAX_TANGENT_TURN_RAD:
+        if i in fixed and abs(delta) <= MAX_TANGENT_TURN_RAD \
+                and _tangents(delta, fixed[i], design_i)[0] <= room_in + 1e-6:
+            radius = fixed[i]
+        elif abs(delta) <= MAX_TANGENT_TURN_RAD:
             r_hi = max(preferred[i], least)
-            radius = _largest_fitting(delta, r_hi, least, room_in, share_out[i], design)
-            if radius is None and _tangents(delta, least, design)[0] <= room_in:
+            radius = _largest_fitting(delta, r_hi, least, room_entry, share_out[i], design_i)
+            if radius is None and _tangents(delta, least, design_i)[0] <= room_entry:
                 radius = least                  # the entry fits: the next leg gets what is left
         if radius is not None:
-            shape = turn_shape(delta, radius, design)
+            shape = turn_shape(delta, radius, design_i)
             t_in, _ = shape.tangent_lengths()
             chain.line_to_along(room_in - t_in)
             turn_start_s = chain.s
@@ -314,16 +340,17 @@ def plan_track(waypoints: Sequence[Waypoint], design: TurnDesign,
                 chain.add(p)
             turns.append(TurnInfo(i, delta, radius, turn_start_s, chain.s, True))
         else:
-            needed = (_largest_fitting(delta, least, 1.0, room_in, share_out[i], design, use_out=False)
+            needed = (_largest_fitting(delta, least, 1.0, room_entry, share_out[i], design_i,
+                                       use_out=False)
                       if abs(delta) <= MAX_TANGENT_TURN_RAD else None)
             warnings.append(TrackWarning(i, needed, least))
             # start as early as the leg allows (the tangent start is behind us), but never
             # more than a 150 deg turn's wheel-over before the corner (hairpins: t_in -> inf)
-            cap = _tangents(math.copysign(min(abs(delta), OVERSHOOT_CAP_RAD), delta), least, design)[0]
-            chain.line_to_along(room_in - min(room_in, cap))
+            cap = _tangents(math.copysign(min(abs(delta), OVERSHOOT_CAP_RAD), delta), least, design_i)[0]
+            chain.line_to_along(room_in - min(max(room_entry, 0.0), cap))
             turn_start_s = chain.s
             for p in _overshoot_pieces(delta, (chain.n, chain.e, chain.theta), corner, thetas[i],
-                                       least, design):
+                                       least, design_i):
                 chain.add(p)
             turns.append(TurnInfo(i, delta, least, turn_start_s, chain.s, False))
         # nearest approach after the previous turn ended (an overshooting previous turn may

@@ -83,6 +83,19 @@ class TurnDesign:
                           peak_rudder_rad, least_arc_rudder_rad, least_peak_rudder_rad,
                           radius_override_m)
 
+    def scaled(self, factor: float) -> "TurnDesign":
+        """The same design with every rudder divided by factor (>= 1: gentler turns).
+
+        Radii (design, least, an override) grow by the factor; the transitions keep their
+        length (rho is unchanged), so every rudder the turn asks falls by the factor.
+        """
+        if not factor >= 1.0:
+            raise ValueError(f"turn design scale {factor}: expected >= 1")
+        return TurnDesign(self.curvature_gain_per_m_rad, self.length_constant_m,
+                          self.arc_rudder_rad / factor, self.peak_rudder_rad / factor,
+                          self.least_arc_rudder_rad / factor, self.least_peak_rudder_rad / factor,
+                          self.radius_override_m * factor)
+
     def radius_at(self, arc_rudder_rad: float) -> float:
         """Steady turning radius [m] of the design model at a rudder angle [rad]."""
         return 1.0 / (self.curvature_gain_per_m_rad * arc_rudder_rad)

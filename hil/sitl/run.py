@@ -34,7 +34,7 @@ import yaml
 
 from autopilot.configio import ConfigError, load_yaml
 from autopilot.control_log import read_control_log
-from autopilot.control.path_controller import controller_config, planned_track
+from autopilot.control.path_controller import controller_config, parse_turn_replans, planned_track
 from autopilot.geo import LocalFrame
 from autopilot.mavlink_wire import dialect as M
 from autopilot.types import Waypoint
@@ -297,7 +297,9 @@ def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: floa
         sim_summary = json.loads((run.out / "sim-summary.json").read_text().strip().splitlines()[-1])
     except (OSError, ValueError, IndexError):
         sim_summary = {}
-    control = parse_control_stats(run.ap.log_path.read_text(errors="replace"))
+    ap_log = run.ap.log_path.read_text(errors="replace")
+    control = parse_control_stats(ap_log)
+    replans, replan_heading, replan_assist = parse_turn_replans(ap_log)
     tlogs = sorted(run.out.glob("autopilot-*.tlog"))
     # wall time of the scored span, at the pace the simulator loop achieved
     loop = sim_summary.get("loop") or {}
@@ -334,4 +336,5 @@ def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: floa
     reached = sum(1 for s in tel.reached if 2 <= s <= last_seq)
     vessel = load_vessel(scenario.vessel_path)
     return SitlRunResult(scenario, cfg, track, float(loop_wall), reached, finish_t is not None,
-                         vessel.principal.length_m, rate_limited, sitl)
+                         vessel.principal.length_m, rate_limited, replans,
+                         (replan_heading, replan_assist), sitl)

@@ -235,9 +235,12 @@ def test_arranged_transient_takes_a_heading_step_with_the_rudder_it_is_given():
     assert psi_s.max() < 20.5
 
 
-def test_heavy_weather_preset_is_the_default_without_the_prediction():
+def test_heavy_weather_preset_is_the_default_without_the_prediction_and_a_stronger_reserve():
     heavy = controller_config({"preset": "heavy_weather"})
-    plain = controller_config({"preset": "default", "guidance": {"prediction_steps": 0}})
+    plain = controller_config({"preset": "default", "guidance": {"prediction_steps": 0,
+                                                                 "turn_reserve_turn_factor": 1.6}})
     assert heavy.guidance == plain.guidance and heavy.heading == plain.heading
-    assert heavy.guidance.prediction_steps == 0
-    assert controller_config({"preset": "default"}).guidance.prediction_steps == 40
+    assert heavy.guidance.prediction_steps == 0 and heavy.guidance.turn_reserve
+    default = controller_config({"preset": "default"})
+    assert default.guidance.prediction_steps == 40
+    assert default.guidance.turn_reserve and default.guidance.turn_reserve_turn_factor == 1.0
