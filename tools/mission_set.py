@@ -31,6 +31,7 @@ CONDITIONS = {"paper disturbances": "paper_prediction", "harder (current 1.5, wi
 VARIANTS: dict[str, list[str]] = {
     "new default": [],
     "new default, n = 0": ["controller.guidance.prediction_steps=0"],
+    "heavy_weather preset": ["controller.preset=heavy_weather"],
     "polyline default (before)": ["controller.guidance.track=polyline",
                                   "controller.guidance.weight_future=0.1",
                                   "controller.guidance.sideslip_filter_s=30",
@@ -93,6 +94,7 @@ def run_mission_set(out: Path, count: int, jobs: int) -> str:
 
 # the campaign files' variant names (configs/campaigns/track_*.yaml) -> this module's
 CAMPAIGN_VARIANTS = {"new default": "new default", "new default n=0": "new default, n = 0",
+                     "heavy_weather preset": "heavy_weather preset",
                      "polyline default (before)": "polyline default (before)",
                      "ILOS+PID on the planned track": "ILOS+PID on the planned track"}
 CAMPAIGNS = {"paper disturbances": "track_paper", "harder (current 1.5, wind 15)": "track_hard"}

@@ -1,5 +1,5 @@
 # The mission set of docs/results.md ("Mission set"), the paper's disturbances:
-# 50 generated missions (hil.missions, seed 1) x 4 variants = 200 lockstep runs.
+# 50 generated missions (hil.missions, seed 1) x 5 variants = 250 lockstep runs.
 #   .venv/bin/hil campaign configs/campaigns/track_paper.yaml --out out/campaigns/track_paper
 # The same missions and variants as tools/mission_set.py (tools/results.py --missions 50),
 # which makes the tables of docs/results.md; either gives the same runs.
@@ -11,6 +11,7 @@ sampling: {mode: grid, seed: 1}
 variants:
   new default: []
   new default n=0: [controller.guidance.prediction_steps=0]
+  heavy_weather preset: [controller.preset=heavy_weather]
   polyline default (before): [controller.guidance.track=polyline, controller.guidance.weight_future=0.1,
                               controller.guidance.sideslip_filter_s=30, controller.heading.kp_per_s2=0.005,
                               controller.heading.kd_per_s=0.1414, controller.heading.reference_rudder_deg=0]
