@@ -193,3 +193,38 @@ def test_turn_deviation_after_the_start_up_leaves_out_only_the_first_seconds():
     m = track_score(res)
     assert m["turn_dev_max_m"] == pytest.approx(40.0, abs=0.05)
     assert m["turn_dev_settled_max_m"] == pytest.approx(5.0, abs=0.05)
+
+
+def test_rudder_reserve_replans_in_lockstep_and_the_scoring_replays_the_sailed_track(monkeypatch):
+    """heavy_weather on a short generated mission in the harder sea (seed 5, mission 2: one
+    turn re-planned): the run carries the controller's re-plans, the scored track is the
+    controller's own final track node for node, and the rudder never leaves its limits."""
+    import hil.lockstep as lockstep
+    from autopilot.control.path_controller import PathController
+    from hil.missions import generate_missions
+    from hil.track_metrics import planned_track_of
+
+    made = []
+
+    class Spy(PathController):
+        def __init__(self, cfg):
+            super().__init__(cfg)
+            made.append(self)
+
+    monkeypatch.setattr(lockstep, "PathController", Spy)
+    m = generate_missions(MissionSetParams(count=3, seed=5, legs_min=2, legs_max=3))[2]
+    sc = load_scenario(ROOT / "configs" / "scenarios" / "track_hard.yaml",
+                       parse_sets(mission_overrides(m) + ["controller.preset=heavy_weather"]))
+    res = run_lockstep(sc)
+    ctl = made[-1]
+    assert res.turn_replans and res.turn_replans == tuple(ctl.replans)
+    sailed = planned_track_of(res)
+    assert np.array_equal(sailed.north, ctl.track.north) and np.array_equal(sailed.east, ctl.track.east)
+    static = planned_track(res.controller, [Waypoint(n, e) for n, e in sc.waypoints])
+    rp = res.turn_replans[0]
+    assert next(t for t in sailed.turns if t.index == rp.index).radius_m > \
+        1.2 * next(t for t in static.turns if t.index == rp.index).radius_m
+    limit = res.controller.rudder.angle_max_deg
+    assert np.abs(res.track["rudder_cmd_deg"]).max() <= limit + 1e-9
+    t = track_score(res)
+    assert t["passed_in_order"] and t["rudder_at_limit_fraction"] <= 0.02

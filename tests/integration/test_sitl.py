@@ -302,3 +302,26 @@ def test_the_autopilot_logs_every_control_step(runs):
     assert set(log["mode"]) == {"AUTO"}
     assert np.allclose(np.diff(t), 0.1)
     assert t[-1] - 0.1 >= result.track["t_s"][-1] - 1e-6      # covers the scored span
+
+
+def test_rudder_reserve_replans_over_the_links_as_in_one_process(tmp_path):
+    """The autopilot process re-plans the same turn as the in-process lockstep (heavy_weather,
+    the harder sea, seed 5 mission 2: tests/hil/test_track_metrics.py), logs it, and the
+    SITL scoring replays it: the same re-plan and track metrics within a few per cent."""
+    from autopilot.configio import parse_sets
+    from hil.missions import MissionSetParams, generate_missions, mission_overrides
+
+    m = generate_missions(MissionSetParams(count=3, seed=5, legs_min=2, legs_max=3))[2]
+    scenario = load_scenario(REPO / "configs" / "scenarios" / "track_hard.yaml",
+                             parse_sets(mission_overrides(m) + ["controller.preset=heavy_weather"]))
+    result = run_sitl(scenario, tmp_path / "out", lockstep=True)
+    lock = run_lockstep(scenario)
+    assert "turn re-plan: " in (tmp_path / "out" / "autopilot.log").read_text()
+    assert [(r.index, round(r.scale, 2)) for r in result.turn_replans] == \
+        [(r.index, round(r.scale, 2)) for r in lock.turn_replans] != []
+    for a, b in zip(result.turn_replans, lock.turn_replans):
+        assert a.s_m == pytest.approx(b.s_m, abs=20.0)
+    ms, ml = score(result)["track"], score(lock)["track"]
+    assert ms["passed_in_order"] and ml["passed_in_order"]
+    assert ms["mission_time_s"] == pytest.approx(ml["mission_time_s"], rel=0.01)
+    assert ms["turn_dev_max_m"] == pytest.approx(ml["turn_dev_max_m"], rel=0.05, abs=1.0)
