@@ -25,13 +25,16 @@ from autopilot.configio import ConfigError
 
 START_BEFORE_M = 100.0      # the ship starts this far before the first waypoint, on the first leg
 MAX_DRAWS = 1000            # rejected draws before giving up on one mission
-# duration_s of a mission: its polyline length at 2 m/s (under a third of the Yupeng's service
+# duration_s of a mission: its polyline length at 1 m/s (a seventh of the Yupeng's service
 # speed, 7.2 m/s), plus a margin. A planned track is longer than its polyline: turns that
 # do not fit their legs overshoot and rejoin, and on the generated missions' short legs the
 # track reaches 2.3 times the polyline (mission 34 of seed 1, least radius 1432 m), sailed
 # at 5-7 m/s (the ship loses 30-50 % of its speed in hard turns). Half the service speed
 # (3.6 m/s, the bound before) cut such runs short of their last waypoint. A run ends soon
 # after the last waypoint anyway, so a generous bound only costs time when the ship fails.
+# 2 m/s was the bound until the rudder reserve (docs/controller.md): its gentler turns in the
+# harder sea overshoot and rejoin more, and at 1.2 m/s two of 20 seed-2 runs still ended with
+# 7 of 8 waypoints passed.
 DURATION_SPEED_MPS = 1.0
 DURATION_MARGIN_S = 600.0
 ROUND_DECIMALS = 1          # waypoints rounded to 0.1 m: short, exact --set strings

@@ -26,6 +26,9 @@ Definitions (docs/results.md, "Mission set"):
 - corner cut: the distance from inner waypoint i to the sailed path at its closest (between
   passing waypoints i - 1 and i + 1), positive when that point is inside the corner;
 - rudder at its limit: fraction of the mission time with |rudder| >= limit - 0.05 deg;
+- turn re-plans of the rudder reserve (docs/controller.md): how many turns were re-planned
+  gentler during the run (`turn_replans`) and the largest scale of their rudders
+  (`turn_replan_max_scale`, 1 when none); the scored track is the re-planned one;
 - waypoints passed: inner waypoints on crossing their bisector line, the final one on
   crossing its normal line, each after the previous and, for a controller on the planned
   track, near the waypoint's own progress on it (`passing_indices`); `passed_in_order`
@@ -219,4 +222,6 @@ def track_scoring(result: RunResult, acquire_m: float | None = None
         "passed_in_order": in_order,
         "mission_time_s": float(t[end] - t[0]) if passed == len(wps) - 1 else None,
         "planned_turns_not_fitted": sum(1 for tt in track.turns if not tt.fitted),
+        "turn_replans": len(result.turn_replans),
+        "turn_replan_max_scale": max((rp.scale for rp in result.turn_replans), default=1.0),
     }, straight, d)

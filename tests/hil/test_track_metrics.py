@@ -48,6 +48,7 @@ def test_sailing_the_planned_track_scores_zero_deviation_and_the_planned_corner_
     assert m["straight_xte_rms_m"] == pytest.approx(0.0, abs=0.05)
     assert m["polyline_overshoot_max_m"] == pytest.approx(0.0, abs=1e-6)   # round-off only
     assert m["waypoints_passed"] == 2 and m["passed_in_order"]
+    assert m["turn_replans"] == 0 and m["turn_replan_max_scale"] == 1.0
     # the mission ends on the final waypoint's normal line: at the track's end_s, 7 m/s
     assert m["mission_time_s"] == pytest.approx(math.ceil(track.end_s_m / 7.0), abs=1.0)
     apex_n, apex_e, *_ = track.at(track.waypoint_s[1])
@@ -228,3 +229,5 @@ def test_rudder_reserve_replans_in_lockstep_and_the_scoring_replays_the_sailed_t
     assert np.abs(res.track["rudder_cmd_deg"]).max() <= limit + 1e-9
     t = track_score(res)
     assert t["passed_in_order"] and t["rudder_at_limit_fraction"] <= 0.02
+    assert t["turn_replans"] == len(ctl.replans)
+    assert t["turn_replan_max_scale"] == max(r.scale for r in ctl.replans) > 1.0
