@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 
 TURN_REPLAN_LOG = "turn re-plan: "
 RESERVE_HOLD_M = 100.0       # a re-planned turn starts at least this far ahead of the ship
+REPLAN_STEP = 1.05           # a re-check re-plans a turn only for a scale this much larger
 
 
 @dataclass(frozen=True)
@@ -241,7 +242,7 @@ class PathController:
         # rudder reserve (guidance.turn_reserve): per turn its own design, and the straight's stats
         self._plan_assist = 0.0
         self._turn_designs: dict[int, TurnDesign] = {}
-        self._reserve_decided: set[int] = set()
+        self._reserve_decided: dict[int, tuple[float, float]] = {}   # index: (scale, next check)
         self._reserve = ReserveEstimate(cfg.guidance.turn_reserve_filter_s,
                                         cfg.guidance.turn_reserve_settle_s)
         self.replans: list[TurnReplan] = []
@@ -307,7 +308,7 @@ class PathController:
         assert self.path is not None
         self._plan_assist = self._assist_sign()
         self._turn_designs = {}
-        self._reserve_decided = set()
+        self._reserve_decided = {}
         self.replans = []
         self.track = (plan_track(self.path.waypoints, turn_design(self.cfg), start_heading_rad,
                                  start_assist_sign=self._plan_assist) if self.planned else None)
@@ -315,9 +316,11 @@ class PathController:
     def _turn_reserve_step(self, nav_heading_rad: float, rudder_applied_rad: float, dt: float) -> None:
         """Follow the reserve; lead_m before the next turn, re-plan it if the sea leaves too little.
 
-        docs/controller.md, "Rudder reserve". Once per turn, after `turn_reserve_settle_s`
-        of following; a turn that starts less than RESERVE_HOLD_M ahead when that comes
-        is sailed as planned. The track behind the ship is kept exactly.
+        docs/controller.md, "Rudder reserve". First lead_m before the turn's start, after
+        `turn_reserve_settle_s` of following; then every `turn_reserve_recheck_s` again,
+        re-planned when the scale has grown by REPLAN_STEP, until the turn starts less than
+        RESERVE_HOLD_M ahead (a turn that close at its first decision is sailed as planned).
+        The track behind the ship is kept exactly.
         """
         assert self.track is not None and self.path is not None
         g = self.cfg.guidance
@@ -328,14 +331,17 @@ class PathController:
                        rudder_applied_rad, dt)
         s = self._s_m
         nxt = next((t for t in self.track.turns if t.index >= 1 and t.start_s_m > s), None)
-        if (nxt is None or nxt.index in self._reserve_decided or est.weight_s < g.turn_reserve_settle_s
+        if (nxt is None or est.weight_s < g.turn_reserve_settle_s
                 or nxt.start_s_m - s > g.turn_reserve_lead_m):
             return
-        if nxt.start_s_m - s < RESERVE_HOLD_M:
-            self._reserve_decided.add(nxt.index)          # too close: sailed as planned
+        decided = self._reserve_decided.get(nxt.index)
+        if decided is not None and (g.turn_reserve_recheck_s <= 0.0 or est.weight_s < decided[1]):
             return
+        if nxt.start_s_m - s < RESERVE_HOLD_M:
+            self._reserve_decided[nxt.index] = (decided[0] if decided else 1.0, math.inf)
+            return                                        # too close: sailed as it is
         stats = est
-        self._reserve_decided.add(nxt.index)
+        before = decided[0] if decided else 1.0
         base = turn_design(self.cfg)
         entry = self.path.leg_to(nxt.index).theta_rad
         taken = turn_taken_rad(stats, entry, nxt.turn_rad, nxt.fitted)
@@ -345,7 +351,8 @@ class PathController:
                            max(base.peak_rudder_rad, base.least_peak_rudder_rad),
                            g.turn_reserve_sigmas, math.radians(g.turn_reserve_margin_deg),
                            g.turn_reserve_max_scale)
-        if scale <= 1.02:
+        self._reserve_decided[nxt.index] = (before, est.weight_s + g.turn_reserve_recheck_s)
+        if scale <= (before * REPLAN_STEP if decided else 1.02):
             return
         designs = dict(self._turn_designs)
         designs[nxt.index] = base.scaled(scale)
@@ -354,8 +361,15 @@ class PathController:
         if new is None:
             log.warning("rudder reserve: WP%d re-plan refused (it would change the track behind "
                         "the ship or start behind it)", nxt.index)
+            self._reserve_decided[nxt.index] = (before, math.inf)
             return
         turn = next(t for t in new.turns if t.index == nxt.index)
+        if decided and nxt.fitted and not turn.fitted:
+            # a re-check closer to the turn than lead_m: a wider turn that no longer fits its
+            # legs from here would overshoot and rejoin far out (a 125 deg turn at 3x became
+            # 19 km of track instead of 4 km on a seed-2 mission); it is sailed as it is
+            return
+        self._reserve_decided[nxt.index] = (scale, est.weight_s + g.turn_reserve_recheck_s)
         self.track = new
         self._turn_designs = designs
         rp = TurnReplan(nxt.index, scale, s, turn.radius_m, nxt.radius_m,
@@ -472,7 +486,9 @@ class PathController:
         assert self.track is not None and self.path is not None
         point = self.track.locate(nav.north_m, nav.east_m, self._s_m)
         self._s_m = point.s_m
-        if self.cfg.guidance.turn_reserve:
+        # the reserve measures the sea by the heading observer's f_hat: with the PID law
+        # (no observer, f_hat 0) it would see no sea at all, so it is ADRC's alone
+        if self.cfg.guidance.turn_reserve and self.cfg.heading.law == "adrc":
             self._turn_reserve_step(nav.heading_rad, rudder_applied_rad, dt)
         reached = self._advance(nav)
         state = self._prediction_input(nav, rudder_applied_rad)

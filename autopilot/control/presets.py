@@ -85,10 +85,12 @@ DEFAULT: dict[str, Any] = {
         "turn_least_peak_rudder_deg": 9.0,
         # Rudder reserve (docs/controller.md, "Rudder reserve"; docs/results.md "Tuning" step
         # 9): a turn toward the side where the sea leaves less than its 9 deg peak (2 deg
-        # margin, 2 spreads of the waves) is re-planned gentler, 3000 m before it. In the
-        # paper's sea no turn of the Table 2/3 missions and no row of the mission set moves;
-        # in the harder sea the rudder is within 2 % of the mission on 31 of 50 instead of
-        # 26. A turn factor above 1 (heavy_weather) buys more at a longer mission.
+        # margin, 2 spreads of the waves) is re-planned gentler, first 3000 m before it, then
+        # on a re-check every 30 s while the ship learns the sea at more headings (a fitted
+        # turn is not re-checked into an overshooting one). Chosen on 20 harder missions of
+        # seed 2: within 2 % on 11 of 20 without re-checks, 16 with them. In the paper's sea
+        # no turn of the Table 2/3 missions is re-planned. A turn factor above 1
+        # (heavy_weather) buys more at a longer mission.
         "turn_reserve": True,
         "turn_reserve_sigmas": 2.0,
         "turn_reserve_margin_deg": 2.0,
@@ -97,6 +99,7 @@ DEFAULT: dict[str, Any] = {
         "turn_reserve_lead_m": 3000.0,
         "turn_reserve_max_scale": 3.0,
         "turn_reserve_turn_factor": 1.0,
+        "turn_reserve_recheck_s": 30.0,
         # ILOS baseline (guidance.law: ilos), tuned by the scan in docs/results.md
         "ilos_lookahead_m": 600.0,
         "ilos_integral_gain": 2.5,
@@ -140,9 +143,11 @@ DEFAULT: dict[str, Any] = {
 # docs/results.md "Mission set") n = 0 alone keeps the rudder within 2 % of the mission on
 # 37 of 50 missions instead of 26, at twice the cross-track on straights (p50 6.1 vs
 # 3.1 m); with the reserve's turn factor 1.6 (the sea taking 1.6 times in a turn what it
-# takes on a straight: the ship loses speed and rudder force there) on 47 of 50, at a
-# longer mission (p50 7770 vs 4530 s: gentler, wider turns). Factor chosen on 20 missions
-# of seed 2 (1.0 / 1.3 / 1.6: 15 / 18 / 20 of 20). In the paper's sea the default is better.
+# takes on a straight: the ship loses speed and rudder force there) and its re-checks on
+# 50 of 50, at a longer mission (p50 9470 vs 4530 s: gentler, wider turns). Factor chosen
+# on 20 missions of seed 2 (1.0 / 1.3 / 1.6: 15 / 18 / 20 of 20, decided once; re-checked
+# with fitted turns kept fitted, 20 of 20, the worst 0.8 % instead of 1.8 %). In the
+# paper's sea the default is better.
 HEAVY_WEATHER: dict[str, Any] = deep_merge(DEFAULT, {"guidance": {"prediction_steps": 0,
                                                                   "turn_reserve_turn_factor": 1.6}})
 

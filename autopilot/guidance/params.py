@@ -54,6 +54,10 @@ class GuidanceParams:
     turn_reserve_filter_s: float = 60.0      # low-pass of the mean and the spread
     turn_reserve_lead_m: float = 3000.0      # decided this far before the turn's planned start
     turn_reserve_max_scale: float = 3.0
+    # a decided turn is looked at again every recheck_s of following until RESERVE_HOLD_M
+    # before its start, and re-planned gentler again when what has been seen since asks for
+    # a scale REPLAN_STEP (5 %) larger; never relaxed (0: decided once, lead_m ahead)
+    turn_reserve_recheck_s: float = 30.0
     # the sea takes more in a turn than on a straight at the same heading: the ship loses
     # 30-50 % of its speed and the rudder's force with it (yaw moments of wind, waves and
     # current do not fall as fast): what the straights showed is multiplied by this
@@ -119,6 +123,8 @@ class GuidanceParams:
             raise ConfigError("turn_reserve_sigmas and turn_reserve_margin_deg must be >= 0")
         if self.turn_reserve_settle_s <= 0.0 or self.turn_reserve_filter_s <= 0.0:
             raise ConfigError("turn_reserve_settle_s and turn_reserve_filter_s must be > 0")
+        if not self.turn_reserve_recheck_s >= 0.0:
+            raise ConfigError(f"turn_reserve_recheck_s={self.turn_reserve_recheck_s}: expected >= 0 (0: once)")
         if self.turn_reserve_lead_m <= 0.0:
             raise ConfigError(f"turn_reserve_lead_m={self.turn_reserve_lead_m}: expected > 0")
         if not 1.0 <= self.turn_reserve_turn_factor <= 3.0:

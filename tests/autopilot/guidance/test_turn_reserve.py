@@ -156,9 +156,81 @@ def test_controller_replans_a_turn_toward_the_side_the_sea_takes(monkeypatch):
     assert rp.taken_deg == pytest.approx(25.0)
     turn1 = next(t for t in ctl.track.turns if t.index == 1)
     assert turn1.radius_m == pytest.approx(rp.radius_m)
-    # once per turn
+    # looked at again only after turn_reserve_recheck_s of following (the estimate is frozen)
     ctl._turn_reserve_step(0.0, math.radians(25.0), 0.1)
     assert len(ctl.replans) == 1
+
+
+def _recheck_controller(recheck_s):
+    cfg = controller_config({"preset": "default", "guidance": {
+        "turn_reserve": True, "turn_reserve_recheck_s": recheck_s}})
+    ctl = PathController(cfg)
+    ctl.set_path(MISSION)
+    assert ctl._last_heading is None          # no heading step yet: the steps below feed nothing
+    feed(ctl._reserve, 0.0, 5.0, 600.0)       # the leg's heading: the sea takes 5 deg
+    t1 = ctl.track.turns[0]
+    ctl._s_m = t1.start_s_m - cfg.guidance.turn_reserve_lead_m + 10.0
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)     # first decision: 35 - 2 - 5 leaves the 9 deg peak
+    assert ctl.replans == []
+    # the sea at 30-60 deg, which the starboard turn sweeps, turns out to take 25 deg
+    feed(ctl._reserve, 40.0, 25.0, 300.0)
+    ctl._s_m += 1500.0
+    return cfg, ctl, t1
+
+
+def test_a_decided_turn_is_looked_at_again_and_only_made_gentler():
+    cfg, ctl, t1 = _recheck_controller(30.0)
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    assert [rp.index for rp in ctl.replans] == [1]
+    rp = ctl.replans[0]
+    assert rp.taken_deg == pytest.approx(25.0)
+    assert rp.scale == pytest.approx(9.0 / (35.0 - 2.0 - 2.0 * rp.std_deg - 25.0)) and rp.scale > 1.1
+    assert rp.s_m == ctl._s_m and next(t for t in ctl.track.turns if t.index == 1).start_s_m >= \
+        ctl._s_m + RESERVE_HOLD_M
+    # the sea eases: no re-plan back to the sharper turn
+    feed(ctl._reserve, 40.0, 0.0, 3600.0)
+    ctl._s_m += 200.0
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    assert len(ctl.replans) == 1
+    # within RESERVE_HOLD_M of the turn's start it is sailed as it is, whatever comes
+    feed(ctl._reserve, 40.0, 30.0, 3600.0)
+    turn = next(t for t in ctl.track.turns if t.index == 1)
+    ctl._s_m = turn.start_s_m - RESERVE_HOLD_M + 1.0
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    ctl._s_m = turn.start_s_m - 0.5 * RESERVE_HOLD_M
+    feed(ctl._reserve, 40.0, 30.0, 100.0)
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    assert len(ctl.replans) == 1
+    # the sailed track is still the first re-plan's, and replays from the log's record
+    again = replay_replans(cfg, MISSION, ctl.replans)
+    assert np.array_equal(again.north, ctl.track.north)
+
+
+def test_a_recheck_does_not_make_a_fitted_turn_overshoot():
+    """500 m before a fitted turn the sea turns out to leave 3 deg: the 3x turn would need
+    to begin far behind the ship, so it could only overshoot and rejoin; it is sailed as it is."""
+    cfg, ctl, t1 = _recheck_controller(30.0)
+    assert t1.fitted
+    feed(ctl._reserve, 40.0, 30.0, 3600.0)
+    ctl._s_m = t1.start_s_m - 500.0
+    before = ctl.track
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    assert ctl.replans == [] and ctl.track is before
+    base = turn_design(cfg)
+    wider = replan_turn(MISSION, base, before, {1: base.scaled(2.5)}, 1, ctl._s_m)
+    assert wider is not None and not next(t for t in wider.turns if t.index == 1).fitted
+    # a first decision (nothing decided yet) re-plans it in the same sea, fitted or not
+    cfg, ctl, t1 = _recheck_controller(0.0)
+    ctl._reserve_decided.clear()
+    feed(ctl._reserve, 40.0, 30.0, 3600.0)
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    assert [rp.index for rp in ctl.replans] == [1] and ctl.replans[0].scale > 2.5
+
+
+def test_recheck_zero_decides_each_turn_once():
+    _, ctl, _ = _recheck_controller(0.0)
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    assert ctl.replans == []
 
 
 def test_replans_logged_as_json_lines_are_parsed_back(caplog):
@@ -177,3 +249,18 @@ def test_replans_logged_as_json_lines_are_parsed_back(caplog):
     again = replay_replans(cfg, MISSION, replans, heading, assist)
     assert np.array_equal(again.north, ctl.track.north)
     assert parse_turn_replans("nothing here") == ((), None, 0.0)
+
+
+@pytest.mark.parametrize("law", ["adrc", "pid"])
+def test_the_reserve_is_the_observers_own(law):
+    """With the PID law there is no observer (f_hat 0): the reserve stays out of it."""
+    from autopilot.types import NavState
+    cfg = controller_config({"preset": "default", "heading": {"law": law},
+                             "guidance": {"turn_reserve": True}})
+    ctl = PathController(cfg)
+    ctl.set_path(MISSION)
+    feed(ctl._reserve, 0.0, 25.0, 900.0, rudder=lambda t: math.radians(25.0))
+    north = ctl.track.turns[0].start_s_m - cfg.guidance.turn_reserve_lead_m + 10.0
+    ctl._s_m = north
+    ctl.update(NavState(0.0, north, 0.0, 0.0, 7.0, 0.0), math.radians(25.0), 0.1)
+    assert [rp.index for rp in ctl.replans] == ([1] if law == "adrc" else [])
