@@ -25,7 +25,7 @@ from autopilot.guidance.planner import plan_track
 from autopilot.guidance.prediction import PredictionInput
 from autopilot.guidance.track import PlannedTrack, TrackWarning
 from autopilot.guidance.track_guidance import make_track_guidance
-from autopilot.guidance.turn_reserve import ReserveEstimate, turn_scale, turn_taken_rad
+from autopilot.guidance.turn_reserve import ReserveEstimate, in_turn_rad, turn_scale, turn_taken_rad
 from autopilot.guidance.turns import TurnDesign
 from autopilot.types import NavState, ServoLimits, Waypoint
 from autopilot.units import wrap_pi
@@ -345,7 +345,7 @@ class PathController:
         base = turn_design(self.cfg)
         entry = self.path.leg_to(nxt.index).theta_rad
         taken = turn_taken_rad(stats, entry, nxt.turn_rad, nxt.fitted)
-        taken *= g.turn_reserve_turn_factor if taken > 0.0 else 1.0
+        taken = in_turn_rad(taken, g.turn_reserve_turn_factor, math.radians(g.turn_reserve_factor_from_deg))
         scale = turn_scale(nxt.turn_rad, taken, stats.std_rad,
                            math.radians(self.cfg.rudder.angle_max_deg),
                            max(base.peak_rudder_rad, base.least_peak_rudder_rad),

@@ -62,6 +62,9 @@ class GuidanceParams:
     # 30-50 % of its speed and the rudder's force with it (yaw moments of wind, waves and
     # current do not fall as fast): what the straights showed is multiplied by this
     turn_reserve_turn_factor: float = 1.0
+    # ... on what the straights showed beyond this many degrees only (0: on all of it):
+    # taken_in_turn = taken + (factor - 1) max(taken - from, 0)
+    turn_reserve_factor_from_deg: float = 0.0
     # Drift angle in a turn per unit curvature, beta_turn = -D kappa [m] (course = heading +
     # beta; the hull sails crabwise, bow inside the turn). Fed forward on the planned track
     # so the sideslip filter only has to follow the rest (current, wind). 0 = off.
@@ -129,6 +132,9 @@ class GuidanceParams:
             raise ConfigError(f"turn_reserve_lead_m={self.turn_reserve_lead_m}: expected > 0")
         if not 1.0 <= self.turn_reserve_turn_factor <= 3.0:
             raise ConfigError(f"turn_reserve_turn_factor={self.turn_reserve_turn_factor}: expected 1..3")
+        if not 0.0 <= self.turn_reserve_factor_from_deg <= 35.0:
+            raise ConfigError(f"turn_reserve_factor_from_deg={self.turn_reserve_factor_from_deg}: "
+                              "expected 0..35")
         if not 1.0 <= self.turn_reserve_max_scale <= 10.0:
             raise ConfigError(f"turn_reserve_max_scale={self.turn_reserve_max_scale}: expected 1..10")
         if self.sideslip_filter_s < 0.0:

@@ -112,6 +112,15 @@ def turn_taken_rad(est: ReserveEstimate, entry_rad: float, turn_rad: float, fitt
     return max(main, back)
 
 
+def in_turn_rad(taken_rad: float, factor: float, from_rad: float = 0.0) -> float:
+    """What the sea takes in a turn from what the straights showed (taken_rad, > 0 toward the
+    turn's side): `taken + (factor - 1) max(taken - from_rad, 0)`; from_rad 0 multiplies all
+    of it (guidance.turn_reserve_turn_factor, turn_reserve_factor_from_deg)."""
+    if taken_rad <= from_rad:
+        return taken_rad
+    return from_rad + factor * (taken_rad - from_rad)      # from_rad 0: exactly taken * factor
+
+
 def turn_scale(turn_rad: float, taken_rad: float, std_rad: float, limit_rad: float,
                peak_rad: float, sigmas: float, margin_rad: float, max_scale: float) -> float:
     """The factor (>= 1) by which a turn's rudders must fall to fit the reserve (module doc).

@@ -9,7 +9,7 @@ from autopilot.control.path_controller import (RESERVE_HOLD_M, PathController, T
                                                controller_config, replan_turn, replay_replans,
                                                turn_design)
 from autopilot.guidance.planner import plan_track
-from autopilot.guidance.turn_reserve import ReserveEstimate, turn_scale, turn_taken_rad
+from autopilot.guidance.turn_reserve import ReserveEstimate, in_turn_rad, turn_scale, turn_taken_rad
 from autopilot.guidance.turns import TurnDesign, rudder_profile, turn_shape
 from autopilot.types import Waypoint
 
@@ -46,6 +46,17 @@ def test_turn_scale_is_one_with_reserve_and_the_shortfall_without():
     assert turn_scale(0.5, taken_rad=30 * DEG, std_rad=4 * DEG, **args) == 3.0        # capped
     # the sea helping the turn (taken < 0) leaves more than the limit's margin
     assert turn_scale(-0.5, taken_rad=-19 * DEG, std_rad=4 * DEG, **args) == 1.0
+
+
+def test_turn_factor_on_all_or_only_beyond_a_threshold():
+    # factor 1.6 on all of 20 deg (the presets): 32 deg
+    assert in_turn_rad(20 * DEG, 1.6) == pytest.approx(32 * DEG)
+    # beyond 14 deg only (turn_reserve_factor_from_deg, docs/results.md "Tuning" step 10):
+    # 20 + 1.0 * (20 - 14) = 26 deg; below the threshold, and the sea helping the turn, unchanged
+    assert in_turn_rad(20 * DEG, 2.0, 14 * DEG) == pytest.approx(26 * DEG)
+    assert in_turn_rad(10 * DEG, 2.0, 14 * DEG) == pytest.approx(10 * DEG)
+    assert in_turn_rad(-5 * DEG, 1.6) == pytest.approx(-5 * DEG)
+    assert in_turn_rad(20 * DEG, 1.0, 14 * DEG) == pytest.approx(20 * DEG)
 
 
 def feed(est, heading_deg, hold_deg, seconds, rudder=lambda t: 0.0, dt=0.1):
