@@ -84,11 +84,6 @@ class GuidanceParams:
     # Euler prediction on the planned track: the applied rudder plus the plan's change
     # ahead (planned) or the applied rudder held (held, the paper's reading).
     prediction_rudder: Literal["planned", "held"] = "planned"
-    # The net yaw acceleration the prediction holds (b0 delta + f_hat, Eq. 8) low-passed with
-    # this time constant [s] on the planned track (0: the present value, as the paper)
-    prediction_accel_filter_s: float = 0.0
-    # ... and the yaw rate it starts from (0: the present r_hat)
-    prediction_rate_filter_s: float = 0.0
     sideslip_filter_s: float = 90.0      # low-pass time constant of beta (0 = unfiltered)
     use_sideslip: bool = True            # include -beta in Eq. 12
     # ILOS baseline (Fossen): chi_d = theta - atan((y_e + sigma y_int) / Delta)
@@ -115,8 +110,6 @@ class GuidanceParams:
             raise ConfigError(f"wheel_over_turn_radius_m={self.wheel_over_turn_radius_m}: expected >= 0")
         if self.sideslip_drift_band_deg_s < 0.0:
             raise ConfigError(f"sideslip_drift_band_deg_s={self.sideslip_drift_band_deg_s}: expected >= 0")
-        if self.prediction_accel_filter_s < 0.0 or self.prediction_rate_filter_s < 0.0:
-            raise ConfigError("prediction_accel_filter_s and prediction_rate_filter_s must be >= 0")
         if self.sideslip_drift_lag_s < 0.0:
             raise ConfigError(f"sideslip_drift_lag_s={self.sideslip_drift_lag_s}: expected >= 0")
         if self.turn_drift_m < 0.0:

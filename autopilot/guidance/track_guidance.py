@@ -41,14 +41,10 @@ class TrackBackstepping(BacksteppingGuidance):
     """
 
     _r_f: float | None = None          # the low-passed yaw rate (sideslip_drift_lag_s)
-    _acc_f: float | None = None        # the prediction's low-passed yaw acceleration
-    _rate_f: float | None = None       # the prediction's low-passed yaw rate
 
     def reset(self, sideslip_rad: float | None = None) -> None:
         super().reset(sideslip_rad)
         self._r_f = None
-        self._acc_f = None
-        self._rate_f = None
 
     def update_track(self, track: PlannedTrack, point: TrackPoint, state: PredictionInput,
                      dt: float) -> GuidanceOutput:
@@ -80,27 +76,8 @@ class TrackBackstepping(BacksteppingGuidance):
         y_big = p.weight_present * point.cross_m
         if p.prediction_steps > 0:
             st = state
-            # the filters low-pass the state's departure from the plan's own turn (yaw rate
-            # U kappa, acceleration U^2 kappa' + U kappa / T at the nearest point), which is
-            # then added back: a planned turn is not lagged, only what the sea adds
-            u = st.speed_mps
-            f_hat = st.f_hat_rad_s2
-            if p.prediction_accel_filter_s > 0.0:
-                plan = u * u * point.dkappa_per_m2 + u * point.kappa_per_m / st.time_constant_s
-                dev = st.b0_per_s2 * st.rudder_rad + f_hat - plan
-                if self._acc_f is None:
-                    self._acc_f = dev
-                self._acc_f += min(dt / p.prediction_accel_filter_s, 1.0) * (dev - self._acc_f)
-                f_hat = self._acc_f + plan - st.b0_per_s2 * st.rudder_rad   # b0 delta + f: filtered
-            r0 = st.yaw_rate_rad_s
-            if p.prediction_rate_filter_s > 0.0:
-                dev = r0 - u * point.kappa_per_m
-                if self._rate_f is None:
-                    self._rate_f = dev
-                self._rate_f += min(dt / p.prediction_rate_filter_s, 1.0) * (dev - self._rate_f)
-                r0 = self._rate_f + u * point.kappa_per_m
-            pred = PredictionInput(st.north_m, st.east_m, st.heading_rad, r0,
-                                   st.speed_mps, beta, st.rudder_rad, f_hat,
+            pred = PredictionInput(st.north_m, st.east_m, st.heading_rad, st.yaw_rate_rad_s,
+                                   st.speed_mps, beta, st.rudder_rad, st.f_hat_rad_s2,
                                    st.b0_per_s2, st.time_constant_s)   # (replace() costs 3x)
             y_big += p.weight_future * predict_track_error_sum(
                 pred, track, point.s_m, p.prediction_steps,
