@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from autopilot.geo import LocalFrame
 from autopilot.mission import (CMD_DO_CHANGE_SPEED, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_WAYPOINT,
                                MissionItem)
-from autopilot.modes.base import AUTO, HOLD, SEV_INFO, SEV_WARNING, Mode
+from autopilot.modes.base import AUTO, HOLD, SEV_INFO, SEV_NOTICE, SEV_WARNING, Mode
 from autopilot.types import NavState, RudderCommand, Waypoint
 
 
@@ -116,6 +116,7 @@ class Auto(Mode):
         super().__init__(ctx)
         self._seg = Segment()
         self._active = 1
+        self._replans_said = 0          # the controller's rudder-reserve re-plans told so far
 
     def enter(self, nav: NavState | None) -> bool:
         ctx = self.ctx
@@ -157,6 +158,7 @@ class Auto(Mode):
             heading = None               # the first leg runs from the waypoint reached
         path = [Waypoint(start.north_m, start.east_m)] + seg.waypoints
         warnings = ctx.controller.set_path(path, active_index=1, start_heading_rad=heading)
+        self._replans_said = 0
         for text in warning_texts(warnings or (), seg.seqs, 1):
             ctx.text(SEV_WARNING, text)
         ctx.controller.reset(nav, ctx.rudder_applied_rad)
@@ -181,6 +183,7 @@ class Auto(Mode):
         assert nav is not None
         out = ctx.controller.update(nav, ctx.rudder_applied_rad, dt)
         ctx.last_output = out
+        self._say_replans()
         for index in out.reached:
             if 1 <= index <= len(self._seg.seqs):
                 seq = self._seg.seqs[index - 1]
@@ -194,6 +197,19 @@ class Auto(Mode):
         elif out.active_index != self._active:
             self._activate(out.active_index)
         return RudderCommand(angle_rad=out.rudder_cmd_rad, stamp_s=now_s)
+
+    def _say_replans(self) -> None:
+        """A STATUSTEXT for each turn the rudder reserve re-planned (the track the ground
+        station's user drew is sailed wider there: say where and how much, as a track
+        control system announces a changed track)."""
+        replans = getattr(self.ctx.controller, "replans", ())
+        while self._replans_said < len(replans):
+            rp = replans[self._replans_said]
+            self._replans_said += 1
+            i = rp.index - 1
+            seq = self._seg.seqs[i] if 0 <= i < len(self._seg.seqs) else rp.index
+            self.ctx.text(SEV_NOTICE, f"Turn #{seq} widened R{rp.before_radius_m:.0f}->"
+                                      f"{rp.radius_m:.0f}m: rudder reserve")
 
     @property
     def active_seq(self) -> int | None:

@@ -329,6 +329,7 @@ def _result(scenario: Scenario, cfg: Any, tel: Telemetry, run: _Run, speed: floa
         "telemetry_messages": tel.messages,
         "telemetry_samples": len(tel.nvf),
         "reached": {str(k): v for k, v in sorted(tel.reached.items())},
+        "statustexts": [[round(t, 1), sev, text] for t, sev, text in tel.texts],
         "finish_t_s": finish_t,
         "tlog": tlogs[-1].name if tlogs else None,
         "logs": ["autopilot.log", "sim.log"],

@@ -8,6 +8,7 @@ from typing import Any
 from autopilot.mavlink_wire import dialect as M
 
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1     # configs/autopilot/sitl.yaml mavlink.sysid, the autopilot
+MAX_TEXTS = 500                          # STATUSTEXTs kept per run
 
 
 @dataclass
@@ -22,6 +23,8 @@ class Telemetry:
     xtrack: list[tuple[float, float, int]] = field(default_factory=list)
     current: list[tuple[float, int]] = field(default_factory=list)     # (t, seq) on change
     reached: dict[int, float] = field(default_factory=dict)            # seq -> t
+    # the vehicle's STATUSTEXTs, (t, severity, text), the first MAX_TEXTS (metrics.json sitl)
+    texts: list[tuple[float, int, str]] = field(default_factory=list)
     complete_t_s: float | None = None
     armed: bool = False
     mode: int = -1
@@ -66,3 +69,6 @@ class Telemetry:
                 self.complete_t_s = t
         elif mtype == "MISSION_ITEM_REACHED":
             self.reached.setdefault(int(msg.seq), t)
+        elif mtype == "STATUSTEXT" and len(self.texts) < MAX_TEXTS:
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            self.texts.append((t, int(msg.severity), text.rstrip("\x00")))

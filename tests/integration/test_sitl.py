@@ -321,6 +321,11 @@ def test_rudder_reserve_replans_over_the_links_as_in_one_process(tmp_path):
         [(r.index, round(r.scale, 2)) for r in lock.turn_replans] != []
     for a, b in zip(result.turn_replans, lock.turn_replans):
         assert a.s_m == pytest.approx(b.s_m, abs=20.0)
+    # the ground station was told, naming the mission item and the radii: item k + 1 is the
+    # scenario's waypoint k (item 0 is home), the controller's path index k
+    texts = [text for _t, sev, text in result.sitl["statustexts"] if sev == 5]
+    assert texts == [f"Turn #{r.index + 1} widened R{r.before_radius_m:.0f}->{r.radius_m:.0f}m: rudder reserve"
+                     for r in result.turn_replans]
     ms, ml = score(result)["track"], score(lock)["track"]
     assert ms["passed_in_order"] and ml["passed_in_order"]
     assert ms["mission_time_s"] == pytest.approx(ml["mission_time_s"], rel=0.01)

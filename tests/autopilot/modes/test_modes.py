@@ -261,3 +261,33 @@ def test_a_turn_that_cannot_fit_is_said_at_upload_and_at_auto_entry(vehicle):
     assert mgr.arm(nav_at(0, 0))[0]
     assert mgr.set_mode(AUTO, nav_at(0, 0))[0]
     assert texts[0] in [p[1] for p in events(ctx, "text")]
+
+
+def test_a_turn_the_rudder_reserve_replans_is_said_once_with_its_mission_item(vehicle):
+    from autopilot.control.path_controller import TurnReplan
+
+    mgr, ctx, mission, ctl = vehicle
+    # items 1..4; item 2 is a DO_CHANGE_SPEED, so the path's waypoint 2 (the turn) is item 3
+    mission.replace((item_at(0, 0), item_at(3000, 0), MissionItem(178, 2, 1.0, 5.0),
+                     item_at(6000, 3000), item_at(9000, 3000)))
+    nav = nav_at(-100, 0)
+    assert mgr.arm(nav)[0] and mgr.set_mode(AUTO, nav)[0]
+    mgr.step(nav_at(-90, 0, t=0.1), 0.1, 0.1, 0.0)
+    assert not [p for p in events(ctx, "text") if "widened" in p[1]]
+    # what PathController._turn_reserve_step appends when it re-plans (tests/autopilot/
+    # guidance/test_turn_reserve.py drives the real one in a sea)
+    ctl.replans.append(TurnReplan(2, 1.32, 50.0, 2083.6, 1718.9, 18.4, 3.9))
+    mgr.step(nav_at(-80, 0, t=0.2), 0.2, 0.1, 0.0)
+    mgr.step(nav_at(-70, 0, t=0.3), 0.3, 0.1, 0.0)
+    said = [p for p in events(ctx, "text") if "widened" in p[1]]
+    assert said == [(5, "Turn #3 widened R1719->2084m: rudder reserve")]
+    assert len(said[0][1]) <= 50
+    # a new mission is a new path (the controller's re-plans start again): its first
+    # re-plan is said too, with the new mission's item numbers
+    mgr.replace_mission((item_at(0, 0), item_at(3000, 0), item_at(6000, 3000)), nav_at(-60, 0))
+    assert mgr.mode.number == AUTO and ctl.replans == []
+    ctl.replans.append(TurnReplan(1, 1.1, 10.0, 1900.0, 1718.9, 15.0, 3.0))
+    mgr.step(nav_at(-50, 0, t=0.4), 0.4, 0.1, 0.0)
+    said = [p[1] for p in events(ctx, "text") if "widened" in p[1]]
+    assert said == ["Turn #3 widened R1719->2084m: rudder reserve",
+                    "Turn #1 widened R1719->1900m: rudder reserve"]
