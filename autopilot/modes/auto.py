@@ -48,6 +48,14 @@ class Segment:
 MIN_LEG_M = 1.0     # shorter legs are degenerate for the guidance (Path refuses them)
 
 
+# The rudder-at-its-stop advisory (Auto._watch_stop): at the limit within STOP_MARGIN_DEG
+# (hil/track_metrics.py's margin) for more than STOP_ADVISE_S and more than the mission
+# set's 2 % target of the time in AUTO (docs/results.md, issue 12's target)
+STOP_MARGIN_DEG = 0.05
+STOP_ADVISE_S = 60.0
+STOP_ADVISE_FRACTION = 0.02
+
+
 def _inside(wp: Waypoint, nav: NavState) -> bool:
     """The boat is on wp (< MIN_LEG_M) or inside its own acceptance circle."""
     d = math.hypot(wp.north_m - nav.north_m, wp.east_m - nav.east_m)
@@ -117,6 +125,10 @@ class Auto(Mode):
         self._seg = Segment()
         self._active = 1
         self._replans_said = 0          # the controller's rudder-reserve re-plans told so far
+        self._replans_seen: object = None   # ... of this list (the controller's)
+        self._auto_s = 0.0              # time in AUTO on this path [s, control clock]
+        self._stop_s = 0.0              # ... of it with the rudder at its angle limit
+        self._stop_said = False
 
     def enter(self, nav: NavState | None) -> bool:
         ctx = self.ctx
@@ -158,7 +170,8 @@ class Auto(Mode):
             heading = None               # the first leg runs from the waypoint reached
         path = [Waypoint(start.north_m, start.east_m)] + seg.waypoints
         warnings = ctx.controller.set_path(path, active_index=1, start_heading_rad=heading)
-        self._replans_said = 0
+        self._auto_s = self._stop_s = 0.0
+        self._stop_said = False
         for text in warning_texts(warnings or (), seg.seqs, 1):
             ctx.text(SEV_WARNING, text)
         ctx.controller.reset(nav, ctx.rudder_applied_rad)
@@ -184,6 +197,7 @@ class Auto(Mode):
         out = ctx.controller.update(nav, ctx.rudder_applied_rad, dt)
         ctx.last_output = out
         self._say_replans()
+        self._watch_stop(dt)
         for index in out.reached:
             if 1 <= index <= len(self._seg.seqs):
                 seq = self._seg.seqs[index - 1]
@@ -203,6 +217,10 @@ class Auto(Mode):
         station's user drew is sailed wider there: say where and how much, as a track
         control system announces a changed track)."""
         replans = getattr(self.ctx.controller, "replans", ())
+        if replans is not self._replans_seen:
+            # a new list: the controller planned its track again (a new path, or a PARAM_SET
+            # that reconfigured it: PathController._plan starts the re-plans afresh)
+            self._replans_seen, self._replans_said = replans, 0
         while self._replans_said < len(replans):
             rp = replans[self._replans_said]
             self._replans_said += 1
@@ -210,6 +228,27 @@ class Auto(Mode):
             seq = self._seg.seqs[i] if 0 <= i < len(self._seg.seqs) else rp.index
             self.ctx.text(SEV_NOTICE, f"Turn #{seq} widened R{rp.before_radius_m:.0f}->"
                                       f"{rp.radius_m:.0f}m: rudder reserve")
+
+    def _watch_stop(self, dt: float) -> None:
+        """Say once per path when the rudder has sat at its angle limit for more than
+        STOP_ADVISE_S and STOP_ADVISE_FRACTION of the time in AUTO: the sea is beyond what
+        the preset keeps off the stop (docs/results.md "Mission set": the default in the
+        harder sea), and the two parameters that make the `heavy_weather` preset of it."""
+        if not dt > 0.0:
+            return
+        self._auto_s += dt
+        rudder = getattr(getattr(self.ctx.controller, "cfg", None), "rudder", None)
+        if rudder is None:
+            return
+        limit = math.radians(rudder.angle_max_deg - STOP_MARGIN_DEG)
+        if abs(self.ctx.rudder_applied_rad) >= limit:
+            self._stop_s += dt
+        if (not self._stop_said and self._stop_s > STOP_ADVISE_S
+                and self._stop_s > STOP_ADVISE_FRACTION * self._auto_s):
+            self._stop_said = True
+            self.ctx.text(SEV_WARNING, f"Rudder at its stop {100.0 * self._stop_s / self._auto_s:.1f}% "
+                                       f"of AUTO: heavy sea")
+            self.ctx.text(SEV_WARNING, "Heavy sea: GUID_PRED_N 0, GUID_TRN_RSVF 1.6")
 
     @property
     def active_seq(self) -> int | None:

@@ -291,3 +291,54 @@ def test_a_turn_the_rudder_reserve_replans_is_said_once_with_its_mission_item(ve
     said = [p[1] for p in events(ctx, "text") if "widened" in p[1]]
     assert said == ["Turn #3 widened R1719->2084m: rudder reserve",
                     "Turn #1 widened R1719->1900m: rudder reserve"]
+
+
+def test_rudder_at_its_stop_for_long_is_said_once_with_the_heavy_weather_parameters(vehicle):
+    mgr, ctx, mission, ctl = vehicle
+    limit = math.radians(ctl.cfg.rudder.angle_max_deg)
+    mission.replace((item_at(0, 0), item_at(30000, 0), item_at(60000, 0)))
+    assert mgr.arm(nav_at(-100, 0))[0] and mgr.set_mode(AUTO, nav_at(-100, 0))[0]
+    t, dt = 0.0, 0.5
+
+    def sail(seconds, rudder_rad):
+        nonlocal t
+        for _ in range(int(round(seconds / dt))):
+            t += dt
+            mgr.step(nav_at(-100 + 5.0 * t, 0, t=t), t, dt, rudder_rad)
+
+    def said():
+        return [p for p in events(ctx, "text") if "stop" in p[1] or "Heavy sea" in p[1]]
+
+    sail(3100.0, limit - math.radians(0.1))        # hard over but off the stop: not counted
+    sail(60.0, limit)                              # 60 s at the stop: not more than 60 s
+    assert said() == []
+    sail(1.0, -limit)                              # 61 s of 3161 s: 1.93 %, not above 2 %
+    assert said() == []
+    sail(3.0, limit)                               # 64 s of 3164 s: 2.02 %
+    assert said() == [(4, "Rudder at its stop 2.0% of AUTO: heavy sea"),
+                      (4, "Heavy sea: GUID_PRED_N 0, GUID_TRN_RSVF 1.6")]
+    assert all(len(text) <= 50 for _sev, text in said())
+    sail(120.0, limit)                             # once per path
+    assert len(said()) == 2
+    # a new mission starts the count afresh
+    mgr.replace_mission((item_at(0, 0), item_at(30000, 0), item_at(60000, 0)), nav_at(-100 + 5 * t, 0))
+    sail(61.0, limit)
+    assert len(said()) == 4
+
+
+def test_replans_after_a_reconfiguring_param_set_are_said_too(vehicle):
+    from autopilot.control.path_controller import TurnReplan
+
+    mgr, ctx, mission, ctl = vehicle
+    mission.replace((item_at(0, 0), item_at(3000, 0), item_at(6000, 3000), item_at(9000, 3000)))
+    assert mgr.arm(nav_at(-100, 0))[0] and mgr.set_mode(AUTO, nav_at(-100, 0))[0]
+    ctl.replans.append(TurnReplan(2, 1.2, 50.0, 2000.0, 1718.9, 18.0, 3.0))
+    mgr.step(nav_at(-90, 0, t=0.1), 0.1, 0.1, 0.0)
+    # GUID_TRN_RSVF set from the ground station: PathController.reconfigure plans again
+    ctl.reconfigure(ctl.cfg, nav_at(-90, 0, t=0.1), 0.0)
+    assert ctl.replans == []
+    ctl.replans.append(TurnReplan(2, 1.5, 60.0, 2500.0, 1718.9, 18.0, 3.0))
+    mgr.step(nav_at(-80, 0, t=0.2), 0.2, 0.1, 0.0)
+    said = [p[1] for p in events(ctx, "text") if "widened" in p[1]]
+    assert said == ["Turn #2 widened R1719->2000m: rudder reserve",
+                    "Turn #2 widened R1719->2500m: rudder reserve"]
