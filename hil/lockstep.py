@@ -8,13 +8,13 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from autopilot.clock import ManualClock
 from autopilot.configio import deep_merge
-from autopilot.control.path_controller import PathController, controller_config
+from autopilot.control.path_controller import ControllerConfig, PathController, controller_config
 from autopilot.types import Waypoint
 from hil.scenario import Scenario
 from hil.track import TRACK_COLUMNS, RunResult, true_disturbance
@@ -26,11 +26,14 @@ log = logging.getLogger(__name__)
 _DEGREE_COLUMNS = ("psi_d_deg", "rudder_cmd_deg", "rudder_deg", "r_deg_s", "r_hat_deg_s")
 
 
-def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None = None) -> RunResult:
+def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None = None,
+                 make_controller: Callable[[ControllerConfig], PathController] = PathController) -> RunResult:
     """Run one scenario to the end of its mission (or duration_s).
 
     Args:
         scenario: the scenario. controller_overrides: mapping laid over scenario.controller.
+        make_controller: builds the controller from its config (PathController; a subclass
+            for experiments, e.g. tools/stop_advisory.py's reconfiguring one).
     Returns:
         The time series and summary (scored by hil.metrics).
     """
@@ -38,7 +41,7 @@ def run_lockstep(scenario: Scenario, controller_overrides: dict[str, Any] | None
     cfg = controller_config(deep_merge(scenario.controller, controller_overrides or {}),
                             f"{scenario.name}: controller")
     sim = build_simulator(scenario, rng)          # the same ship and draws as `sim-bridge sitl`
-    ctl = PathController(cfg)
+    ctl = make_controller(cfg)
     ctl.set_path([Waypoint(n, e) for n, e in scenario.waypoints], active_index=1)
     clock = ManualClock(0.0)
     h = cfg.heading

@@ -307,7 +307,7 @@ def test_rudder_at_its_stop_for_long_is_said_once_with_the_heavy_weather_paramet
             mgr.step(nav_at(-100 + 5.0 * t, 0, t=t), t, dt, rudder_rad)
 
     def said():
-        return [p for p in events(ctx, "text") if "stop" in p[1] or "Heavy sea" in p[1]]
+        return [p for p in events(ctx, "text") if "stop" in p[1] or "Next mission" in p[1]]
 
     sail(3100.0, limit - math.radians(0.1))        # hard over but off the stop: not counted
     sail(60.0, limit)                              # 60 s at the stop: not more than 60 s
@@ -316,7 +316,7 @@ def test_rudder_at_its_stop_for_long_is_said_once_with_the_heavy_weather_paramet
     assert said() == []
     sail(3.0, limit)                               # 64 s of 3164 s: 2.02 %
     assert said() == [(4, "Rudder at its stop 2.0% of AUTO: heavy sea"),
-                      (4, "Heavy sea: GUID_PRED_N 0, GUID_TRN_RSVF 1.6")]
+                      (4, "Next mission: GUID_PRED_N 0, GUID_TRN_RSVF 1.6")]
     assert all(len(text) <= 50 for _sev, text in said())
     sail(120.0, limit)                             # once per path
     assert len(said()) == 2

@@ -1,0 +1,132 @@
+"""The rudder-at-its-stop advisory of AUTO, measured on the mission set (docs/controller.md,
+"Rudder reserve"; docs/results.md, "Mission set").
+
+    python tools/stop_advisory.py [--missions 50] [--workers 2]      (prints JSON, ~4 min here)
+
+For each generated mission of hil.missions (seed 1) in both condition sets, the default
+preset in lockstep; its applied rudder is run through the advisory's rule (the constants of
+autopilot.modes.auto: at the limit within STOP_MARGIN_DEG for more than STOP_ADVISE_S and
+more than STOP_ADVISE_FRACTION of the time so far) to find whether and when the warning
+would be said. Each mission it is said on is sailed again with the advice taken at once:
+the two parameters of `heavy_weather` applied through PathController.reconfigure (what a
+PARAM_SET does) at the moment the rule fires. The rudder at its limit is the fraction of the
+time up to the last waypoint (the run-out after it left out), the same in both runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from autopilot.configio import deep_merge, parse_sets  # noqa: E402
+from autopilot.control.path_controller import ControllerConfig, PathController, controller_config  # noqa: E402
+from autopilot.modes.auto import STOP_ADVISE_FRACTION, STOP_ADVISE_S, STOP_MARGIN_DEG  # noqa: E402
+from hil.lockstep import run_lockstep  # noqa: E402
+from hil.missions import MissionSetParams, generate_missions, mission_overrides  # noqa: E402
+from hil.scenario import load_scenario  # noqa: E402
+
+CONDITIONS = {"paper": "paper_prediction", "harder": "track_hard"}
+HEAVY = {"guidance": {"prediction_steps": 0, "turn_reserve_turn_factor": 1.6}}   # GUID_PRED_N, GUID_TRN_RSVF
+
+
+def advised_at(t_s: np.ndarray, rudder_deg: np.ndarray, limit_deg: float) -> float | None:
+    """When the advisory's rule first holds on this rudder series (None: never)."""
+    dt = np.diff(t_s, prepend=t_s[0])
+    stop = np.cumsum(dt * (np.abs(rudder_deg) >= limit_deg - STOP_MARGIN_DEG))
+    elapsed = t_s - t_s[0]
+    hit = np.flatnonzero((stop > STOP_ADVISE_S) & (stop > STOP_ADVISE_FRACTION * elapsed))
+    return float(t_s[hit[0]]) if len(hit) else None
+
+
+class FollowsAdvice(PathController):
+    """The default that takes the advice the moment it is said (the same rule, on the
+    applied rudder it is given), through reconfigure as a PARAM_SET would."""
+
+    def __init__(self, cfg: ControllerConfig, base: dict[str, Any]) -> None:
+        super().__init__(cfg)
+        self._heavy = controller_config(deep_merge(base, HEAVY), "advice")
+        self._elapsed = self._stop = 0.0
+        self.switched_t: float | None = None
+
+    def update(self, nav, rudder_applied_rad, dt):       # noqa: ANN001 (PathController's)
+        if self.switched_t is None:
+            self._elapsed += dt
+            if abs(rudder_applied_rad) >= math.radians(self.cfg.rudder.angle_max_deg - STOP_MARGIN_DEG):
+                self._stop += dt
+            if self._stop > STOP_ADVISE_S and self._stop > STOP_ADVISE_FRACTION * self._elapsed:
+                self.switched_t = nav.stamp_s
+                self.reconfigure(self._heavy, nav, rudder_applied_rad)
+        return super().update(nav, rudder_applied_rad, dt)
+
+
+def _run(job: tuple[str, int, list[str], bool]) -> dict[str, Any]:
+    sea, index, sets, follow = job
+    scenario = load_scenario(ROOT / "configs" / "scenarios" / f"{CONDITIONS[sea]}.yaml", parse_sets(sets))
+    made: list[FollowsAdvice] = []
+
+    def make(cfg: ControllerConfig) -> PathController:
+        made.append(FollowsAdvice(cfg, scenario.controller))
+        return made[-1]
+
+    res = run_lockstep(scenario, make_controller=make if follow else PathController)
+    t, rudder = res.track["t_s"], res.track["rudder_deg"]
+    end = t[-1] - scenario.after_finish_s if res.finished else t[-1]
+    keep = t <= end + 1e-9
+    limit = res.controller.rudder.angle_max_deg
+    return {"sea": sea, "mission": index, "follow": follow, "finished": res.finished,
+            "reached": res.waypoints_reached, "end_s": float(end),
+            "at_limit_fraction": float(np.mean(np.abs(rudder[keep]) >= limit - STOP_MARGIN_DEG)),
+            "advised_t_s": advised_at(t, rudder, limit) if not follow else None,
+            "switched_t_s": made[0].switched_t if made else None}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--missions", type=int, default=50)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    missions = generate_missions(MissionSetParams(count=args.missions, seed=1))
+    jobs = [(sea, i, mission_overrides(m), False) for sea in CONDITIONS for i, m in enumerate(missions)]
+    with ProcessPoolExecutor(args.workers) as pool:
+        first = list(pool.map(_run, jobs))
+        advised = [r for r in first if r["advised_t_s"] is not None]
+        again = list(pool.map(_run, [(r["sea"], r["mission"], mission_overrides(missions[r["mission"]]), True)
+                                     for r in advised]))
+    followed = {(r["sea"], r["mission"]): r for r in again}
+    out: dict[str, Any] = {}
+    for sea in CONDITIONS:
+        rows = [r for r in first if r["sea"] == sea]
+        said = [r for r in rows if r["advised_t_s"] is not None]
+        over = [r for r in rows if r["at_limit_fraction"] > STOP_ADVISE_FRACTION]
+        share = [r["advised_t_s"] / r["end_s"] for r in said]
+        pairs = [(r, followed[(sea, r["mission"])]) for r in said]
+        out[sea] = {
+            "missions": len(rows),
+            "above_2pct": len(over),
+            "said": len(said),
+            "said_and_above_2pct": sum(r["at_limit_fraction"] > STOP_ADVISE_FRACTION for r in said),
+            "above_2pct_not_said": [r["mission"] for r in over if r["advised_t_s"] is None],
+            "said_at_share_of_mission_p50_min_max": ([round(float(np.percentile(share, 50)), 2),
+                                                      round(min(share), 2), round(max(share), 2)]
+                                                     if share else None),
+            "said_within_2pct_default": sum(a["at_limit_fraction"] <= STOP_ADVISE_FRACTION for a, _ in pairs),
+            "said_within_2pct_advice_taken_at_once": sum(b["at_limit_fraction"] <= STOP_ADVISE_FRACTION
+                                                         for _, b in pairs),
+            "advice_taken_at_once_worse": [[a["mission"], round(100 * a["at_limit_fraction"], 2),
+                                            round(100 * b["at_limit_fraction"], 2)]
+                                           for a, b in pairs if b["at_limit_fraction"] > a["at_limit_fraction"]],
+        }
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
