@@ -250,7 +250,7 @@ class Auto(Mode):
             self.ctx.text(SEV_WARNING, f"Rudder at its stop {100.0 * self._stop_s / self._auto_s:.1f}% "
                                        f"of AUTO: heavy sea")
             # for the next mission: set mid-mission, the two parameters re-plan the whole
-            # track at once (PathController.reconfigure), which measured worse on 5 of 20
+            # track at once (PathController.reconfigure), which measured worse on 6 of 20
             # harder missions (docs/controller.md "Rudder reserve"); from a mission's start
             # they are the heavy_weather preset (50 of 50 within 2 %)
             self.ctx.text(SEV_WARNING, "Next mission: GUID_PRED_N 0, GUID_TRN_RSVF 1.6")

@@ -196,11 +196,10 @@ def test_turn_deviation_after_the_start_up_leaves_out_only_the_first_seconds():
     assert m["turn_dev_settled_max_m"] == pytest.approx(5.0, abs=0.05)
 
 
-def test_rudder_reserve_replans_in_lockstep_and_the_scoring_replays_the_sailed_track(monkeypatch):
+def test_rudder_reserve_replans_in_lockstep_and_the_scoring_replays_the_sailed_track():
     """heavy_weather on a short generated mission in the harder sea (seed 5, mission 2: one
     turn re-planned): the run carries the controller's re-plans, the scored track is the
     controller's own final track node for node, and the rudder never leaves its limits."""
-    import hil.lockstep as lockstep
     from autopilot.control.path_controller import PathController
     from hil.missions import generate_missions
     from hil.track_metrics import planned_track_of
@@ -212,11 +211,10 @@ def test_rudder_reserve_replans_in_lockstep_and_the_scoring_replays_the_sailed_t
             super().__init__(cfg)
             made.append(self)
 
-    monkeypatch.setattr(lockstep, "PathController", Spy)
     m = generate_missions(MissionSetParams(count=3, seed=5, legs_min=2, legs_max=3))[2]
     sc = load_scenario(ROOT / "configs" / "scenarios" / "track_hard.yaml",
                        parse_sets(mission_overrides(m) + ["controller.preset=heavy_weather"]))
-    res = run_lockstep(sc)
+    res = run_lockstep(sc, make_controller=Spy)
     ctl = made[-1]
     assert res.turn_replans and res.turn_replans == tuple(ctl.replans)
     sailed = planned_track_of(res)
