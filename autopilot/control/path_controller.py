@@ -72,6 +72,17 @@ def _path(cfg: ControllerConfig, waypoints: Sequence[Waypoint]) -> Path:
     return Path(waypoints, g.acceptance_radius_m, g.wheel_over_turn_radius_m)
 
 
+def _plan_inputs(cfg: ControllerConfig) -> tuple[Any, ...]:
+    """What the path and the planned track are made from (PathController.reconfigure)."""
+    g = cfg.guidance
+    return g.track, g.acceptance_radius_m, g.wheel_over_turn_radius_m, turn_design(cfg)
+
+
+def _reserve_params(cfg: ControllerConfig) -> tuple[Any, ...]:
+    g = cfg.guidance
+    return tuple(getattr(g, f.name) for f in dataclasses.fields(g) if f.name.startswith("turn_reserve"))
+
+
 def acceptance_radii_m(cfg: ControllerConfig, waypoints: Sequence[Waypoint]) -> tuple[float, ...]:
     """The circle of acceptance of each waypoint [m], as PathController sizes them.
 
@@ -267,11 +278,25 @@ class PathController:
         """Apply a new configuration to the running controller (PARAM_SET).
 
         The path and active leg are kept; guidance and heading objects are rebuilt and,
-        when nav is given, re-seeded bumplessly from it.
+        when nav is given, re-seeded bumplessly from it. The planned track is kept as it
+        is, the rudder reserve's re-plans included, when nothing it is planned from changed
+        (`_plan_inputs`: e.g. GUID_PRED_N, the heading gains or the reserve's own
+        parameters, whose changes then apply to the turns still ahead); otherwise it is
+        planned again from the waypoints and the re-plans start afresh.
         """
+        old = self.cfg
         self._build(cfg)   # raises ConfigError before anything changes if refused
         self.cfg = cfg
-        if self.path is not None:       # circles of acceptance and turns depend on it
+        if self.path is not None and _plan_inputs(cfg) == _plan_inputs(old):
+            # Measured (tools/stop_advisory.py): re-planning the whole track mid-mission
+            # drops every earlier re-plan and meets the ship with a new track mid-turn.
+            if _reserve_params(cfg) != _reserve_params(old):
+                # turns already decided are checked again at once with the new parameters
+                # (not those sailed as they are: too close, or a re-plan refused)
+                now = self._reserve.weight_s
+                self._reserve_decided = {i: (scale, check if math.isinf(check) else min(check, now))
+                                         for i, (scale, check) in self._reserve_decided.items()}
+        elif self.path is not None:     # circles of acceptance and turns depend on it
             self.path = self._make_path(self.path.waypoints)
             self._plan(self._start_heading)
             if self.track is not None:  # the ship's place on the new track, near the old one

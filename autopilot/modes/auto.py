@@ -233,8 +233,9 @@ class Auto(Mode):
         """Say once per path when the rudder has sat at its angle limit for more than
         STOP_ADVISE_S and STOP_ADVISE_FRACTION of the time in AUTO: the sea is beyond what
         the preset keeps off the stop (docs/results.md "Mission set": the default in the
-        harder sea), and the two parameters that make the `heavy_weather` preset of it for
-        the next mission."""
+        harder sea), and the two parameters that make the `heavy_weather` preset of it, to
+        set at once (a PARAM_SET of them keeps the track sailed so far: PathController.
+        reconfigure)."""
         if not dt > 0.0:
             return
         self._auto_s += dt
@@ -249,11 +250,11 @@ class Auto(Mode):
             self._stop_said = True
             self.ctx.text(SEV_WARNING, f"Rudder at its stop {100.0 * self._stop_s / self._auto_s:.1f}% "
                                        f"of AUTO: heavy sea")
-            # for the next mission: set mid-mission, the two parameters re-plan the whole
-            # track at once (PathController.reconfigure), which measured worse on 6 of 20
-            # harder missions (docs/controller.md "Rudder reserve"); from a mission's start
-            # they are the heavy_weather preset (50 of 50 within 2 %)
-            self.ctx.text(SEV_WARNING, "Next mission: GUID_PRED_N 0, GUID_TRN_RSVF 1.6")
+            # to set at once: measured on the 20 harder missions it is said on, set the
+            # moment it is said they end within 2 % on 11 instead of 6, none pushed above
+            # (docs/controller.md "Rudder reserve"). The operator decides: they make the
+            # mission longer; the autopilot does not change its parameters by itself.
+            self.ctx.text(SEV_WARNING, "Set GUID_PRED_N 0, GUID_TRN_RSVF 1.6")
 
     @property
     def active_seq(self) -> int | None:

@@ -275,3 +275,35 @@ def test_the_reserve_is_the_observers_own(law):
     ctl._s_m = north
     ctl.update(NavState(0.0, north, 0.0, 0.0, 7.0, 0.0), math.radians(25.0), 0.1)
     assert [rp.index for rp in ctl.replans] == ([1] if law == "adrc" else [])
+
+
+def _reconfigured(cfg, **guidance):
+    return controller_config({"preset": "default", "guidance": {
+        "turn_reserve": True, "turn_reserve_recheck_s": cfg.guidance.turn_reserve_recheck_s, **guidance}})
+
+
+def test_a_param_set_the_plan_does_not_depend_on_keeps_the_sailed_track():
+    """GUID_PRED_N and the reserve's own parameters mid-mission (the stop advisory's two):
+    the track, its re-plans and the ship's place on it are kept; a parameter the plan is
+    made from (the design rudder) plans the track again from the waypoints."""
+    cfg, ctl, t1 = _recheck_controller(30.0)
+    ctl._turn_reserve_step(0.0, 0.0, 0.1)
+    assert [rp.index for rp in ctl.replans] == [1]
+    track, replans, s = ctl.track, ctl.replans, ctl._s_m
+    ctl._reserve_decided[3] = (1.0, math.inf)                 # one sailed as it is
+    ctl.reconfigure(_reconfigured(cfg, prediction_steps=0))
+    assert ctl.cfg.guidance.prediction_steps == 0
+    assert ctl.track is track and ctl.replans is replans and len(replans) == 1 and ctl._s_m == s
+    decided = dict(ctl._reserve_decided)
+    assert decided[1][1] > ctl._reserve.weight_s              # its re-check still ahead
+    # the reserve's own parameter: decided turns are checked again at once, not those held
+    ctl.reconfigure(_reconfigured(cfg, prediction_steps=0, turn_reserve_turn_factor=1.6))
+    assert ctl.track is track and ctl.replans is replans
+    assert ctl._reserve_decided[1] == (decided[1][0], ctl._reserve.weight_s)
+    assert ctl._reserve_decided[3] == (1.0, math.inf)
+    # a plan input: planned again, the re-plans start afresh
+    arc = cfg.guidance.turn_arc_rudder_deg
+    ctl.reconfigure(_reconfigured(cfg, turn_arc_rudder_deg=arc - 1.0))
+    assert ctl.track is not track and ctl.replans == [] and ctl._reserve_decided == {}
+    assert next(t for t in ctl.track.turns if t.index == 2).radius_m > \
+        next(t for t in track.turns if t.index == 2).radius_m

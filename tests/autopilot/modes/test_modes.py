@@ -1,6 +1,7 @@
 """Modes with the real PathController, stepped with hand-placed positions (no plant)."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -307,7 +308,7 @@ def test_rudder_at_its_stop_for_long_is_said_once_with_the_heavy_weather_paramet
             mgr.step(nav_at(-100 + 5.0 * t, 0, t=t), t, dt, rudder_rad)
 
     def said():
-        return [p for p in events(ctx, "text") if "stop" in p[1] or "Next mission" in p[1]]
+        return [p for p in events(ctx, "text") if "stop" in p[1] or "GUID_PRED_N" in p[1]]
 
     sail(3100.0, limit - math.radians(0.1))        # hard over but off the stop: not counted
     sail(60.0, limit)                              # 60 s at the stop: not more than 60 s
@@ -316,7 +317,7 @@ def test_rudder_at_its_stop_for_long_is_said_once_with_the_heavy_weather_paramet
     assert said() == []
     sail(3.0, limit)                               # 64 s of 3164 s: 2.02 %
     assert said() == [(4, "Rudder at its stop 2.0% of AUTO: heavy sea"),
-                      (4, "Next mission: GUID_PRED_N 0, GUID_TRN_RSVF 1.6")]
+                      (4, "Set GUID_PRED_N 0, GUID_TRN_RSVF 1.6")]
     assert all(len(text) <= 50 for _sev, text in said())
     sail(120.0, limit)                             # once per path
     assert len(said()) == 2
@@ -334,8 +335,15 @@ def test_replans_after_a_reconfiguring_param_set_are_said_too(vehicle):
     assert mgr.arm(nav_at(-100, 0))[0] and mgr.set_mode(AUTO, nav_at(-100, 0))[0]
     ctl.replans.append(TurnReplan(2, 1.2, 50.0, 2000.0, 1718.9, 18.0, 3.0))
     mgr.step(nav_at(-90, 0, t=0.1), 0.1, 0.1, 0.0)
-    # GUID_TRN_RSVF set from the ground station: PathController.reconfigure plans again
-    ctl.reconfigure(ctl.cfg, nav_at(-90, 0, t=0.1), 0.0)
+    # GUID_PRED_N from the ground station: the track and its re-plans are kept, nothing said again
+    g = ctl.cfg.guidance
+    ctl.reconfigure(dataclasses.replace(ctl.cfg, guidance=dataclasses.replace(g, prediction_steps=0)),
+                    nav_at(-90, 0, t=0.1), 0.0)
+    assert len(ctl.replans) == 1
+    mgr.step(nav_at(-85, 0, t=0.15), 0.15, 0.05, 0.0)
+    # a parameter the track is planned from: PathController.reconfigure plans again
+    ctl.reconfigure(dataclasses.replace(ctl.cfg, guidance=dataclasses.replace(
+        g, turn_arc_rudder_deg=g.turn_arc_rudder_deg - 1.0)), nav_at(-90, 0, t=0.1), 0.0)
     assert ctl.replans == []
     ctl.replans.append(TurnReplan(2, 1.5, 60.0, 2500.0, 1718.9, 18.0, 3.0))
     mgr.step(nav_at(-80, 0, t=0.2), 0.2, 0.1, 0.0)
