@@ -1,7 +1,8 @@
 """The rudder-at-its-stop advisory of AUTO, measured on the mission set (docs/controller.md,
 "Rudder reserve"; docs/results.md, "Mission set").
 
-    python tools/stop_advisory.py [--missions 50] [--workers 2]      (prints JSON, ~4 min here)
+    python tools/stop_advisory.py [--missions 50] [--seed 1] [--workers 2]   (JSON, ~4 min here)
+                                  [--rule S:F ...]   (other rules than AUTO's 60:0.02)
 
 For each generated mission of hil.missions (seed 1) in both condition sets, the default
 preset in lockstep; its applied rudder is run through the advisory's rule (the constants of
@@ -35,15 +36,17 @@ from hil.missions import MissionSetParams, generate_missions, mission_overrides 
 from hil.scenario import load_scenario  # noqa: E402
 
 CONDITIONS = {"paper": "paper_prediction", "harder": "track_hard"}
+TARGET = 0.02      # the mission set's target for the rudder at its limit (docs/results.md)
 HEAVY = {"guidance": {"prediction_steps": 0, "turn_reserve_turn_factor": 1.6}}   # GUID_PRED_N, GUID_TRN_RSVF
 
 
-def advised_at(t_s: np.ndarray, rudder_deg: np.ndarray, limit_deg: float) -> float | None:
+def advised_at(t_s: np.ndarray, rudder_deg: np.ndarray, limit_deg: float,
+               stop_s: float = STOP_ADVISE_S, fraction: float = STOP_ADVISE_FRACTION) -> float | None:
     """When the advisory's rule first holds on this rudder series (None: never)."""
     dt = np.diff(t_s, prepend=t_s[0])
     stop = np.cumsum(dt * (np.abs(rudder_deg) >= limit_deg - STOP_MARGIN_DEG))
     elapsed = t_s - t_s[0]
-    hit = np.flatnonzero((stop > STOP_ADVISE_S) & (stop > STOP_ADVISE_FRACTION * elapsed))
+    hit = np.flatnonzero((stop > stop_s) & (stop > fraction * elapsed))
     return float(t_s[hit[0]]) if len(hit) else None
 
 
@@ -51,8 +54,10 @@ class FollowsAdvice(PathController):
     """The default that takes the advice the moment it is said (the same rule, on the
     applied rudder it is given), through reconfigure as a PARAM_SET would."""
 
-    def __init__(self, cfg: ControllerConfig, base: dict[str, Any]) -> None:
+    def __init__(self, cfg: ControllerConfig, base: dict[str, Any],
+                 stop_s: float = STOP_ADVISE_S, fraction: float = STOP_ADVISE_FRACTION) -> None:
         super().__init__(cfg)
+        self._rule = (stop_s, fraction)
         self._heavy = controller_config(deep_merge(base, HEAVY), "advice")
         self._elapsed = self._stop = 0.0
         self.switched_t: float | None = None
@@ -62,19 +67,22 @@ class FollowsAdvice(PathController):
             self._elapsed += dt
             if abs(rudder_applied_rad) >= math.radians(self.cfg.rudder.angle_max_deg - STOP_MARGIN_DEG):
                 self._stop += dt
-            if self._stop > STOP_ADVISE_S and self._stop > STOP_ADVISE_FRACTION * self._elapsed:
+            if self._stop > self._rule[0] and self._stop > self._rule[1] * self._elapsed:
                 self.switched_t = nav.stamp_s
                 self.reconfigure(self._heavy, nav, rudder_applied_rad)
         return super().update(nav, rudder_applied_rad, dt)
 
 
-def _run(job: tuple[str, int, list[str], bool]) -> dict[str, Any]:
+def _run(job: tuple[str, int, list[str], bool],
+         rules: tuple[tuple[float, float], ...] = ((STOP_ADVISE_S, STOP_ADVISE_FRACTION),)) -> dict[str, Any]:
+    """One mission: as the default sails it (follow False: when each rule would fire), or
+    taking the advice when rules[0] fires (follow True)."""
     sea, index, sets, follow = job
     scenario = load_scenario(ROOT / "configs" / "scenarios" / f"{CONDITIONS[sea]}.yaml", parse_sets(sets))
     made: list[FollowsAdvice] = []
 
     def make(cfg: ControllerConfig) -> PathController:
-        made.append(FollowsAdvice(cfg, scenario.controller))
+        made.append(FollowsAdvice(cfg, scenario.controller, *rules[0]))
         return made[-1]
 
     res = run_lockstep(scenario, make_controller=make if follow else PathController)
@@ -85,46 +93,63 @@ def _run(job: tuple[str, int, list[str], bool]) -> dict[str, Any]:
     return {"sea": sea, "mission": index, "follow": follow, "finished": res.finished,
             "reached": res.waypoints_reached, "end_s": float(end),
             "at_limit_fraction": float(np.mean(np.abs(rudder[keep]) >= limit - STOP_MARGIN_DEG)),
-            "advised_t_s": advised_at(t, rudder, limit) if not follow else None,
+            "advised_t_s": [advised_at(t, rudder, limit, *rule) for rule in rules] if not follow else None,
             "switched_t_s": made[0].switched_t if made else None}
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--missions", type=int, default=50)
-    ap.add_argument("--workers", type=int, default=2)
-    args = ap.parse_args(argv)
-    missions = generate_missions(MissionSetParams(count=args.missions, seed=1))
-    jobs = [(sea, i, mission_overrides(m), False) for sea in CONDITIONS for i, m in enumerate(missions)]
-    with ProcessPoolExecutor(args.workers) as pool:
-        first = list(pool.map(_run, jobs))
-        advised = [r for r in first if r["advised_t_s"] is not None]
-        again = list(pool.map(_run, [(r["sea"], r["mission"], mission_overrides(missions[r["mission"]]), True)
-                                     for r in advised]))
+def _summary(first: list[dict[str, Any]], again: list[dict[str, Any]]) -> dict[str, Any]:
     followed = {(r["sea"], r["mission"]): r for r in again}
     out: dict[str, Any] = {}
     for sea in CONDITIONS:
         rows = [r for r in first if r["sea"] == sea]
         said = [r for r in rows if r["advised_t_s"] is not None]
-        over = [r for r in rows if r["at_limit_fraction"] > STOP_ADVISE_FRACTION]
+        over = [r for r in rows if r["at_limit_fraction"] > TARGET]
         share = [r["advised_t_s"] / r["end_s"] for r in said]
         pairs = [(r, followed[(sea, r["mission"])]) for r in said]
+        taken = [followed.get((sea, r["mission"]), r) for r in rows]
         out[sea] = {
             "missions": len(rows),
-            "above_2pct": len(over),
+            "within_2pct_default": len(rows) - len(over),
+            "within_2pct_advice_taken_at_once": sum(r["at_limit_fraction"] <= TARGET for r in taken),
             "said": len(said),
-            "said_and_above_2pct": sum(r["at_limit_fraction"] > STOP_ADVISE_FRACTION for r in said),
+            "said_and_above_2pct": sum(r["at_limit_fraction"] > TARGET for r in said),
             "above_2pct_not_said": [r["mission"] for r in over if r["advised_t_s"] is None],
             "said_at_share_of_mission_p50_min_max": ([round(float(np.percentile(share, 50)), 2),
                                                       round(min(share), 2), round(max(share), 2)]
                                                      if share else None),
-            "said_within_2pct_default": sum(a["at_limit_fraction"] <= STOP_ADVISE_FRACTION for a, _ in pairs),
-            "said_within_2pct_advice_taken_at_once": sum(b["at_limit_fraction"] <= STOP_ADVISE_FRACTION
-                                                         for _, b in pairs),
+            "said_within_2pct_default": sum(a["at_limit_fraction"] <= TARGET for a, _ in pairs),
+            "said_within_2pct_advice_taken_at_once": sum(b["at_limit_fraction"] <= TARGET for _, b in pairs),
             "advice_taken_at_once_worse": [[a["mission"], round(100 * a["at_limit_fraction"], 2),
                                             round(100 * b["at_limit_fraction"], 2)]
                                            for a, b in pairs if b["at_limit_fraction"] > a["at_limit_fraction"]],
+            "mission_time_s_p50_default_advice": [round(float(np.median([r["end_s"] for r in rows])), 0),
+                                                  round(float(np.median([r["end_s"] for r in taken])), 0)],
+            "not_finished_advice": [r["mission"] for r in taken if not r["finished"]],
         }
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--missions", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rule", action="append", default=None, metavar="S:F",
+                    help="seconds at the stop and fraction of the time (default AUTO's)")
+    args = ap.parse_args(argv)
+    rules = tuple((float(r.split(":")[0]), float(r.split(":")[1])) for r in args.rule) \
+        if args.rule else ((STOP_ADVISE_S, STOP_ADVISE_FRACTION),)
+    missions = generate_missions(MissionSetParams(count=args.missions, seed=args.seed))
+    jobs = [(sea, i, mission_overrides(m), False) for sea in CONDITIONS for i, m in enumerate(missions)]
+    out: dict[str, Any] = {"seed": args.seed}
+    with ProcessPoolExecutor(args.workers) as pool:
+        first = list(pool.map(_run, jobs, [rules] * len(jobs)))
+        for k, rule in enumerate(rules):
+            rows_k = [{**r, "advised_t_s": r["advised_t_s"][k]} for r in first]
+            advised = [(r["sea"], r["mission"], mission_overrides(missions[r["mission"]]), True)
+                       for r in rows_k if r["advised_t_s"] is not None]
+            again = list(pool.map(_run, advised, [(rule,)] * len(advised)))
+            out[f"{rule[0]:g}:{rule[1]:g}"] = _summary(rows_k, again)
     print(json.dumps(out, indent=1))
 
 

@@ -31,7 +31,8 @@ def test_follower_switches_where_the_rule_fires_harder_mission_48():
     mission = generate_missions(MissionSetParams(count=50, seed=1))[48]
     default = _run(("harder", 48, mission_overrides(mission), False))
     follows = _run(("harder", 48, mission_overrides(mission), True))
-    assert default["advised_t_s"] is not None
+    advised = default["advised_t_s"][0]              # AUTO's rule, the only one asked
+    assert advised is not None
     assert follows["switched_t_s"] is not None
-    assert abs(follows["switched_t_s"] - default["advised_t_s"]) <= 0.2   # one control step
+    assert abs(follows["switched_t_s"] - advised) <= 0.2   # one control step
     assert follows["at_limit_fraction"] != default["at_limit_fraction"]   # the advice did change the run
