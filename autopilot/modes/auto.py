@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from autopilot.control.presets import HEAVY_WEATHER
 from autopilot.geo import LocalFrame
 from autopilot.mission import (CMD_DO_CHANGE_SPEED, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_WAYPOINT,
                                MissionItem)
@@ -50,7 +51,9 @@ MIN_LEG_M = 1.0     # shorter legs are degenerate for the guidance (Path refuses
 
 # The rudder-at-its-stop advisory (Auto._watch_stop): at the limit within STOP_MARGIN_DEG
 # (hil/track_metrics.py's margin) for more than STOP_ADVISE_S and more than the mission
-# set's 2 % target of the time in AUTO (docs/results.md, issue 12's target)
+# set's 2 % target of the time in AUTO (docs/results.md, issue 12's target). Swept with
+# tools/stop_advisory.py --rule (docs/controller.md): 30 s would save more harder-sea
+# missions but warns at the first turn of 4 of 50 paper-sea missions (seed 2)
 STOP_MARGIN_DEG = 0.05
 STOP_ADVISE_S = 60.0
 STOP_ADVISE_FRACTION = 0.02
@@ -231,30 +234,41 @@ class Auto(Mode):
 
     def _watch_stop(self, dt: float) -> None:
         """Say once per path when the rudder has sat at its angle limit for more than
-        STOP_ADVISE_S and STOP_ADVISE_FRACTION of the time in AUTO: the sea is beyond what
-        the preset keeps off the stop (docs/results.md "Mission set": the default in the
-        harder sea), and the two parameters that make the `heavy_weather` preset of it, to
-        set at once (a PARAM_SET of them keeps the track sailed so far: PathController.
-        reconfigure)."""
+        STOP_ADVISE_S and STOP_ADVISE_FRACTION of the time in AUTO. With the default's
+        planned track and rudder reserve that is the sea beyond what the preset keeps off
+        the stop (docs/results.md "Mission set": the default in the harder sea), and AUTO
+        names the two parameters that make the `heavy_weather` preset of it, to set at once
+        (a PARAM_SET of them keeps the track sailed so far: PathController.reconfigure).
+        Otherwise (already heavy_weather, the polyline or the paper's preset, the reserve
+        off) it says the fact alone: those parameters are not the answer there."""
         if not dt > 0.0:
             return
         self._auto_s += dt
-        rudder = getattr(getattr(self.ctx.controller, "cfg", None), "rudder", None)
+        cfg = getattr(self.ctx.controller, "cfg", None)
+        rudder = getattr(cfg, "rudder", None)
         if rudder is None:
             return
         limit = math.radians(rudder.angle_max_deg - STOP_MARGIN_DEG)
         if abs(self.ctx.rudder_applied_rad) >= limit:
             self._stop_s += dt
-        if (not self._stop_said and self._stop_s > STOP_ADVISE_S
-                and self._stop_s > STOP_ADVISE_FRACTION * self._auto_s):
-            self._stop_said = True
-            self.ctx.text(SEV_WARNING, f"Rudder at its stop {100.0 * self._stop_s / self._auto_s:.1f}% "
-                                       f"of AUTO: heavy sea")
-            # to set at once: measured on the 20 harder missions it is said on, set the
-            # moment it is said they end within 2 % on 11 instead of 6, none pushed above
-            # (docs/controller.md "Rudder reserve"). The operator decides: they make the
-            # mission longer; the autopilot does not change its parameters by itself.
-            self.ctx.text(SEV_WARNING, "Set GUID_PRED_N 0, GUID_TRN_RSVF 1.6")
+        if (self._stop_said or not self._stop_s > STOP_ADVISE_S
+                or not self._stop_s > STOP_ADVISE_FRACTION * self._auto_s):
+            return
+        self._stop_said = True
+        share = f"Rudder at its stop {100.0 * self._stop_s / self._auto_s:.1f}% of AUTO"
+        g, heavy = getattr(cfg, "guidance", None), HEAVY_WEATHER["guidance"]
+        if not (g is not None and g.track == "planned" and g.turn_reserve
+                and (g.prediction_steps != heavy["prediction_steps"]
+                     or g.turn_reserve_turn_factor < heavy["turn_reserve_turn_factor"])):
+            self.ctx.text(SEV_WARNING, share)
+            return
+        self.ctx.text(SEV_WARNING, f"{share}: heavy sea")
+        # to set at once: set the moment it is said, the harder set's missions end within
+        # 2 % on 41 of 50 instead of 36 (seed 2: 47 instead of 41), none pushed above
+        # (docs/controller.md "Rudder reserve"). The operator decides: they make the
+        # mission longer; the autopilot does not change its parameters by itself.
+        self.ctx.text(SEV_WARNING, f"Set GUID_PRED_N {heavy['prediction_steps']}, "
+                                   f"GUID_TRN_RSVF {heavy['turn_reserve_turn_factor']:g}")
 
     @property
     def active_seq(self) -> int | None:

@@ -327,6 +327,31 @@ def test_rudder_at_its_stop_for_long_is_said_once_with_the_heavy_weather_paramet
     assert len(said()) == 4
 
 
+@pytest.mark.parametrize("controller", [{"preset": "heavy_weather"}, {"preset": "paper"},
+                                        {"guidance": {"track": "polyline"}},
+                                        {"guidance": {"turn_reserve": False}}])
+def test_rudder_at_its_stop_without_the_reserve_to_strengthen_is_said_as_a_fact(controller):
+    """heavy_weather already, the paper's preset, the polyline, the reserve off: the two
+    parameters would not be the answer, so only the stop is said."""
+    from autopilot.modes.auto import STOP_ADVISE_FRACTION, STOP_ADVISE_S
+
+    mission = MissionStore(None)
+    ctl = PathController(controller_config(controller))
+    ctx = ModeContext(ctl, mission, ModesConfig(guided_on_arrival="stop"), FRAME)
+    mgr = ModeManager(ctx, [Manual(ctx), Hold(ctx), Auto(ctx), Guided(ctx), Rtl(ctx)])
+    mission.set_home(59.9, 10.7, 0.0)
+    mission.replace((item_at(0, 0), item_at(30000, 0), item_at(60000, 0)))
+    assert mgr.arm(nav_at(-100, 0))[0] and mgr.set_mode(AUTO, nav_at(-100, 0))[0]
+    limit = math.radians(ctl.cfg.rudder.angle_max_deg)
+    t, dt = 0.0, 0.5
+    while t < STOP_ADVISE_S + 10.0:                 # at the stop from the start: both hold
+        t += dt
+        mgr.step(nav_at(-100 + 5.0 * t, 0, t=t), t, dt, limit)
+    assert STOP_ADVISE_S + 10.0 > STOP_ADVISE_FRACTION * t
+    said = [p for p in events(ctx, "text") if "stop" in p[1] or "GUID_PRED_N" in p[1]]
+    assert said == [(4, "Rudder at its stop 100.0% of AUTO")]
+
+
 def test_replans_after_a_reconfiguring_param_set_are_said_too(vehicle):
     from autopilot.control.path_controller import TurnReplan
 
