@@ -101,6 +101,8 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec("RTL_ARRIVE_M", "modes.rtl_arrive_m", doc="RTL arrival radius [m]"),
     ParamSpec("CRUISE_SPEED", "modes.cruise_speed_mps", doc="nominal speed [m/s]"),
     ParamSpec("MAN_RUD_DEG", "modes.manual_rudder_max_deg", doc="MANUAL full-stick rudder [deg]"),
+    ParamSpec("AUTO_HEAVY", "modes.heavy_sea", choices=("warn", "set"),
+              doc="rudder at its stop in AUTO: 0 name heavy_weather's parameters, 1 set them"),
     # failsafes (autopilot/failsafe.py; ArduPilot Rover's names and numbers where it has them)
     ParamSpec("FS_NAV_TIMEOUT", "nav.stale_after_s", doc="position stale after [s]"),
     ParamSpec("FS_EKF_ACTION", "failsafe.nav_action", choices=("disabled", "hold", "report"),

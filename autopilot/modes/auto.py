@@ -267,8 +267,13 @@ class Auto(Mode):
         # 2 % on 41 of 50 instead of 36 (seed 2: 47 instead of 41), none pushed above
         # (docs/controller.md "Rudder reserve"). The operator decides: they make the
         # mission longer; the autopilot does not change its parameters by itself.
-        self.ctx.text(SEV_WARNING, f"Set GUID_PRED_N {heavy['prediction_steps']}, "
-                                   f"GUID_TRN_RSVF {heavy['turn_reserve_turn_factor']:g}")
+        advice = f"GUID_PRED_N {heavy['prediction_steps']}, GUID_TRN_RSVF {heavy['turn_reserve_turn_factor']:g}"
+        if self.ctx.config.heavy_sea == "set":        # AUTO_HEAVY 1: the vehicle sets them
+            self.ctx.set_params((("GUID_PRED_N", float(heavy["prediction_steps"])),
+                                 ("GUID_TRN_RSVF", float(heavy["turn_reserve_turn_factor"]))))
+            self.ctx.text(SEV_WARNING, f"AUTO_HEAVY: {advice} set")
+        else:
+            self.ctx.text(SEV_WARNING, f"Set {advice}")
 
     @property
     def active_seq(self) -> int | None:

@@ -38,10 +38,17 @@ class ModesConfig:
     manual_rudder_max_deg: float = 35.0   # rudder at full MANUAL_CONTROL / RC deflection
     manual_timeout_s: float = 1.0         # manual input older than this: rudder amidships
     require_position_to_arm: bool = True
+    # the rudder at its stop too long in AUTO (Auto._watch_stop): "warn" names the two
+    # parameters of heavy_weather for the operator to set; "set" also sets them (for a boat
+    # nobody watches). Off by default: the operator chooses between the default's tighter
+    # track and heavy_weather's longer mission, and lockstep runs (no modes) stay the same.
+    heavy_sea: str = "warn"
 
     def __post_init__(self) -> None:
         if self.initial_mode not in (MANUAL, HOLD):
             raise ConfigError(f"initial_mode={self.initial_mode}: expected 0 (MANUAL) or 4 (HOLD)")
+        if self.heavy_sea not in ("warn", "set"):
+            raise ConfigError(f"heavy_sea={self.heavy_sea!r}: expected warn or set")
         if self.guided_on_arrival not in ("hold_course", "stop"):
             raise ConfigError("guided_on_arrival: expected hold_course or stop")
         for name in ("guided_arrive_m", "rtl_arrive_m", "manual_timeout_s"):
@@ -104,6 +111,10 @@ class ModeContext:
     def text(self, severity: int, message: str) -> None:
         """Queue a STATUSTEXT."""
         self.events.append(("text", (severity, message[:50])))
+
+    def set_params(self, values: tuple[tuple[str, float], ...]) -> None:
+        """Queue parameter changes, applied by the vehicle as PARAM_SETs (and broadcast)."""
+        self.events.append(("param_set", values))
 
     def reached(self, seq: int) -> None:
         """Queue a MISSION_ITEM_REACHED."""

@@ -152,7 +152,8 @@ class ModeManager:
         return True
 
     def drain_events(self) -> list[tuple[str, Any]]:
-        """Take the queued ground-station events (("text", (severity, text)) / ("reached", seq))."""
+        """Take the queued ground-station events (("text", (severity, text)) / ("reached", seq) /
+        ("param_set", ((name, value), ...)): a mode's own parameter change, AUTO_HEAVY)."""
         events = list(self.ctx.events)
         self.ctx.events.clear()
         return events

@@ -47,6 +47,8 @@ controller:
 modes:
   initial_mode: 4                     # HOLD
   manual_rudder_max_deg: 30.0
+  heavy_sea: warn                     # AUTO_HEAVY: rudder at its stop in AUTO -> name heavy_weather's
+  #  heavy_sea: set                   #   two parameters; set: set them too (nobody watching)
 failsafe:                             # docs/reliability.md; each is a parameter (FS_*)
   nav_action: hold                    # FS_EKF_ACTION: position/heading lost in AUTO/GUIDED/RTL -> HOLD
   nav_rudder: amidships               # FS_NAV_RUDDER: rudder in that HOLD (or: hold, where it is)

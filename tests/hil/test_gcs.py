@@ -326,6 +326,32 @@ def test_param_get_and_set_return_the_value_in_effect(pair):
         client.param_get("NO_SUCH", attempts=2, timeout_s=0.2)
 
 
+def test_a_modes_own_param_change_is_applied_and_broadcast(pair):
+    """AUTO_HEAVY's change (ModeContext.set_params) goes through the parameter store as a
+    PARAM_SET would: the client sees PARAM_VALUE with the new values; a refused one is said."""
+    client, v = pair()
+    assert client.param_get("AUTO_HEAVY") == 0.0                   # warn: the default
+    v.vehicle.manager.ctx.set_params((("GUID_PRED_N", 0.0), ("GUID_TRN_RSVF", 1.6),
+                                      ("WP_RADIUS", -5.0)))
+    names = {"GUID_PRED_N", "GUID_TRN_RSVF", "WP_RADIUS"}
+    seen: dict[str, float] = {}
+    end = time.monotonic() + 5.0
+    while not names <= set(seen) and time.monotonic() < end:
+        m = client.recv("PARAM_VALUE", 0.5)
+        if m is not None:
+            seen[text_id(m.param_id)] = m.param_value
+    assert names <= set(seen), seen
+    g = v.vehicle.params.config.controller.guidance
+    assert seen["GUID_PRED_N"] == 0.0 and g.prediction_steps == 0
+    assert seen["GUID_TRN_RSVF"] == pytest.approx(1.6) and g.turn_reserve_turn_factor == pytest.approx(1.6)
+    assert g.acceptance_radius_m > 0.0 and seen["WP_RADIUS"] == pytest.approx(g.acceptance_radius_m)
+    assert client.wait_until(lambda: "WP_RADIUS: value refused" in client.texts, 5.0)
+
+
+def text_id(raw: Any) -> str:
+    return raw.decode("ascii", "replace").rstrip("\x00") if isinstance(raw, bytes) else str(raw).rstrip("\x00")
+
+
 def test_message_interval_sets_the_rate(pair):
     client, _v = pair()
     client.set_message_interval([M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE], 20.0)

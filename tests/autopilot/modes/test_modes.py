@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from autopilot.configio import ConfigError
 from autopilot.control.path_controller import PathController, controller_config
 from autopilot.geo import LocalFrame
 from autopilot.mission import MissionItem, MissionStore
@@ -325,6 +326,29 @@ def test_rudder_at_its_stop_for_long_is_said_once_with_the_heavy_weather_paramet
     mgr.replace_mission((item_at(0, 0), item_at(30000, 0), item_at(60000, 0)), nav_at(-100 + 5 * t, 0))
     sail(61.0, limit)
     assert len(said()) == 4
+
+
+def test_auto_heavy_set_queues_the_two_parameters_for_the_vehicle(vehicle):
+    """AUTO_HEAVY 1 (modes.heavy_sea: set): the same moment, the two parameters are queued
+    for the vehicle to apply as PARAM_SETs, and the text says they were set."""
+    from autopilot.modes.auto import STOP_ADVISE_S
+
+    mgr, ctx, mission, ctl = vehicle
+    ctx.config = ModesConfig(guided_on_arrival="stop", heavy_sea="set")
+    mission.replace((item_at(0, 0), item_at(30000, 0), item_at(60000, 0)))
+    assert mgr.arm(nav_at(-100, 0))[0] and mgr.set_mode(AUTO, nav_at(-100, 0))[0]
+    limit = math.radians(ctl.cfg.rudder.angle_max_deg)
+    t, dt = 0.0, 0.5
+    while t < STOP_ADVISE_S + 5.0:
+        t += dt
+        mgr.step(nav_at(-100 + 5.0 * t, 0, t=t), t, dt, limit)
+    assert events(ctx, "param_set") == [(("GUID_PRED_N", 0.0), ("GUID_TRN_RSVF", 1.6))]
+    said = [p for p in events(ctx, "text") if "stop" in p[1] or "GUID_PRED_N" in p[1]]
+    assert said == [(4, "Rudder at its stop 100.0% of AUTO: heavy sea"),
+                    (4, "AUTO_HEAVY: GUID_PRED_N 0, GUID_TRN_RSVF 1.6 set")]
+    assert all(len(text) <= 50 for _sev, text in said)
+    with pytest.raises(ConfigError, match="heavy_sea"):
+        ModesConfig(heavy_sea="always")
 
 
 @pytest.mark.parametrize("controller", [{"preset": "heavy_weather"}, {"preset": "paper"},
