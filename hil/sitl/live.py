@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import signal
 import sys
-import socket
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +34,7 @@ from hil.scenario import Scenario
 from hil.sitl.errors import SitlError
 from hil.sitl.processes import ManagedProcess
 from hil.sitl.setup import BASE_CONFIG, SitlPorts, allocate_ports, autopilot_config, effective_controller, \
-    scenario_mapping
+    free_port, scenario_mapping
 from hil.sitl.telemetry import VEHICLE_SYSID, Telemetry
 
 DEFAULT_GCS_PORT = 14550
@@ -81,9 +80,7 @@ def live_ports(gcs_port: int) -> LivePorts:
     run = allocate_ports()
     taken = {gcs_port, run.gcs_port, run.gcs2_port, run.nav_port, run.can_port}
     while True:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            monitor = s.getsockname()[1]
+        monitor = free_port()
         if monitor not in taken:
             break
     gcs2 = run.gcs2_port if run.gcs2_port != gcs_port else run.gcs_port

@@ -17,6 +17,7 @@ import copy
 import itertools
 import math
 import os
+import random
 import socket
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -46,10 +47,47 @@ class SitlPorts:
     can_group: str         # interface-local IPv6 group (ff01::/16), hop limit 0
 
 
+_handed_out: set[int] = set()
+_port_rng = random.Random()            # seeded from the OS: parallel processes pick apart
+
+
+def _below_ephemeral() -> tuple[int, int] | None:
+    """Ports below the kernel's ephemeral range (Linux: ip_local_port_range), or None."""
+    try:
+        low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return (10000, low - 1) if low > 12000 else None
+
+
+def free_port(family: int = socket.AF_INET, host: str = "127.0.0.1",
+              kind: int = socket.SOCK_DGRAM) -> int:
+    """A port free now for someone else to bind, never the same twice in this process.
+
+    Taken below the ephemeral range where the OS allows: a port found with bind(0) and
+    closed is in that range, and the kernel may give it to the next socket that sends or
+    connects without binding (an udpout link) before its user binds it ("Address already
+    in use": MAVProxy's udpin once in the full test suite). Falls back to bind(0).
+    """
+    span = _below_ephemeral()
+    for _ in range(500):
+        want = _port_rng.randint(*span) if span else 0
+        if want and want in _handed_out:
+            continue
+        try:
+            with socket.socket(family, kind) as s:
+                s.bind((host, want))
+                port = s.getsockname()[1]
+        except OSError:
+            continue
+        if port not in _handed_out:
+            _handed_out.add(port)
+            return port
+    raise OSError("no free port found")
+
+
 def _free_port(family: int, host: str) -> int:
-    with socket.socket(family, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+    return free_port(family, host)
 
 
 def allocate_ports() -> SitlPorts:

@@ -278,9 +278,8 @@ def test_campaign_command_line(tmp_path, capsys):
 def _free_port() -> int:
     import socket
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    from hil.sitl.setup import free_port
+    return free_port(kind=socket.SOCK_STREAM)
 
 
 def test_a_campaign_runs_on_a_dask_cluster_started_as_docs_campaigns_md_shows(tmp_path):

@@ -8,7 +8,6 @@ exactly what the client put on the wire.
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -32,6 +31,7 @@ from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
 from autopilot.params import ParamStore
 from autopilot.types import NavState
+from hil.sitl.setup import free_port as sitl_free_port
 from hil.gcs import (
     CommandRefused,
     GcsError,
@@ -51,9 +51,7 @@ SYSID = 7                     # not 1: the client must learn it from the heartbe
 
 
 def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return sitl_free_port()
 
 
 class RecordingLink:

@@ -15,7 +15,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,15 +25,14 @@ import yaml
 
 from autopilot.mavlink_wire import DIALECT_NAME, mavutil
 from hil.gcs import GroundStation, e7, mission_item
+from hil.sitl.setup import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (59.9000000, 10.7000000)
 
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port()          # below the ephemeral range (hil.sitl.setup.free_port)
 
 
 def offset(lat: float, lon: float, north_m: float, east_m: float) -> tuple[float, float]:

@@ -158,13 +158,11 @@ class FakeAutopilot:
 @pytest.mark.parametrize("period_s", [0.1, 0.2])
 def test_lockstep_steps_each_sample_with_the_command_computed_from_it(tmp_path, period_s):
     import csv
-    import socket
     import threading
 
     from autopilot.clock import MonotonicClock
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    from hil.sitl.setup import free_port
+    port = free_port()
     channel = f"sitl-lockstep-{period_s}"
     sc = sitl.load_sim_scenario(PAPER, [("environment", {}), ("sensors", {})])
     bus = wire.open_can_bus("virtual", channel)

@@ -15,14 +15,13 @@ from autopilot.links.mavlink.datagram import DatagramReader, per_datagram
 from autopilot.links.mavlink.link import connect
 from autopilot.mavlink_wire import dialect as M
 from autopilot.mavlink_wire import mavutil
+from hil.sitl.setup import free_port as sitl_free_port
 
 TX = M.MAVLink(None, srcSystem=255, srcComponent=190)
 
 
 def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return sitl_free_port()
 
 
 def command(i: int) -> bytes:

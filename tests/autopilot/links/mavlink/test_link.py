@@ -16,6 +16,7 @@ from autopilot.mavlink_wire import mavutil
 from autopilot.mission import MissionStore
 from autopilot.modes.base import MANUAL
 from autopilot.params import ParamStore
+from hil.sitl.setup import free_port
 
 # every message docs/mavlink.md says the vehicle handles
 HANDLED = {"HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "MISSION_COUNT", "MISSION_ITEM_INT",
@@ -138,9 +139,7 @@ def test_close_is_idempotent_and_closes_every_link():
 
 # ------------------------------------------------------------------ a real loopback UDP pair
 def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port()
 
 
 @pytest.mark.timeout(10)
