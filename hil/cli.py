@@ -3,6 +3,7 @@
     hil run SCENARIO.yaml --out DIR [--speed X] [--set dotted.key=value ...]   (SITL: two processes)
     hil run SCENARIO.yaml --lockstep --out DIR [--set dotted.key=value ...]    (one process)
     hil run SCENARIO.yaml --links-lockstep --out DIR [...]   (two processes, stepped in lockstep)
+        [--param NAME=VALUE ...]   (PARAM_SET by the run's ground station before the mission)
     hil sitl --scenario S [--speed N] [--gcs-port 14550] [--start-now]   (for your ground station)
     hil compare SCENARIO.yaml --variant NAME:key=value[,key=value] ... [--out DIR]
     hil campaign CAMPAIGN.yaml --out DIR [--scheduler tcp://HOST:8786] [--workers N]   (docs/campaigns.md)
@@ -61,6 +62,20 @@ class ProgressBar:
             self._bar.close()
 
 
+def _parse_params(texts: list[str]) -> dict[str, float]:
+    """`NAME=VALUE` ground-station parameters (hil run --param)."""
+    out: dict[str, float] = {}
+    for text in texts:
+        name, sep, value = text.partition("=")
+        try:
+            if not sep or not name.strip():
+                raise ValueError
+            out[name.strip().upper()] = float(value)
+        except ValueError:
+            raise ConfigError(f"--param {text!r}: expected NAME=NUMBER, e.g. AUTO_HEAVY=1") from None
+    return out
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from hil.lockstep import run_lockstep
     from hil.metrics import score
@@ -72,14 +87,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.lockstep and args.links_lockstep:
         raise ConfigError("--lockstep (one process) and --links-lockstep (two processes) exclude each other")
+    params = _parse_params(args.param)
     if args.lockstep:
+        if params:
+            raise ConfigError("--param is set by the run's ground station over MAVLink: links only "
+                              "(--links-lockstep or --speed), not --lockstep")
         result = run_lockstep(scenario)
     else:
         bar = None if args.quiet else ProgressBar()
         try:
             speed = args.speed or (1.0 if args.hil_can else DEFAULT_SPEED)
             result = run_sitl(scenario, out, speed=speed, lockstep=args.links_lockstep, progress=bar,
-                              hil_can=args.hil_can)
+                              hil_can=args.hil_can, params=params)
         except SitlError as err:
             print(f"hil run: SITL failed: {err}", file=sys.stderr)
             return 1
@@ -206,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SITL: simulated seconds per wall second (default: hil.sitl.DEFAULT_SPEED)")
     r.add_argument("--out", required=True)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    r.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a vehicle parameter the run's ground station sets before the mission "
+                        "(links only; e.g. AUTO_HEAVY=1)")
     r.add_argument("--hil-can", default=None, metavar="CHANNEL",
                    help="hardware in the loop: a real DroneCAN servo on this SocketCAN channel (can0) "
                         "steers the simulated ship, in real time (docs/hil.md)")

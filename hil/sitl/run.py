@@ -28,7 +28,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import yaml
 
@@ -95,7 +95,7 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
              controller_overrides: dict[str, Any] | None = None, ports: SitlPorts | None = None,
              startup_timeout_s: float = 30.0, python: str = sys.executable,
              lockstep: bool = False, progress: Callable[[Progress], None] | None = None,
-             hil_can: str | None = None) -> SitlRunResult:
+             hil_can: str | None = None, params: Mapping[str, float] | None = None) -> SitlRunResult:
     """Run one scenario with the autopilot and the simulator as separate processes.
 
     Args:
@@ -112,6 +112,8 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
         hil_can: hardware in the loop (docs/hil.md): the SocketCAN channel of a real servo
             (can0); the simulator runs no servo of its own and takes the real one's Status as
             the rudder, in real time (speed 1, no lockstep).
+        params: ground-station parameters the run's GCS sets over MAVLink (PARAM_SET, the
+            echo checked) before it uploads the mission, as a user would (e.g. AUTO_HEAVY 1).
     Returns:
         The result (scored by hil.metrics.score like a lockstep run).
     Raises:
@@ -144,7 +146,7 @@ def run_sitl(scenario: Scenario, out_dir: str | Path, speed: float = DEFAULT_SPE
                             on_tick=lambda: (run.ap.check(), run.sim.check()))
         run.ap.start()
         run.sim.start()
-        _start_mission(gcs, tel, run, items, startup_timeout_s)
+        _start_mission(gcs, tel, run, items, startup_timeout_s, params or {})
         run.sim.signal(signal.SIGUSR1)                   # time starts
         run.released_s = time.monotonic()
         log.info("SITL %s released, %s", scenario.name, "lockstep" if lockstep else f"{speed:.1f}x")
@@ -200,12 +202,17 @@ def _wait(gcs: GroundStation, what: str, cond: Callable[[], bool], timeout_s: fl
 
 
 def _start_mission(gcs: GroundStation, tel: Telemetry, run: _Run, items: list[Any],
-                   startup_timeout_s: float) -> None:
-    """Heartbeat and first fix, stream rates, mission, home, AUTO, armed (time still held)."""
+                   startup_timeout_s: float, params: Mapping[str, float]) -> None:
+    """Heartbeat and first fix, stream rates, parameters, mission, home, AUTO, armed (time
+    still held)."""
     _wait(gcs, "no autopilot heartbeat", lambda: tel.heartbeats > 0, startup_timeout_s, run.ap)
     _wait(gcs, "no position in the autopilot (simulator frames not arriving?)",
           lambda: tel.position_seen, startup_timeout_s, run.sim)
     gcs.set_message_interval(RECORDED, TELEMETRY_HZ)
+    for name, value in params.items():
+        got = gcs.param_set(name, float(value))
+        if not math.isclose(got, float(value), rel_tol=1e-6, abs_tol=1e-6):
+            raise SitlError(f"parameter {name}={value} refused (in effect: {got:g}); see {run.ap.log_path}")
     result = gcs.upload_mission(items)
     if result != M.MAV_MISSION_ACCEPTED:
         raise SitlError(f"mission upload refused (MISSION_ACK {result}); see {run.ap.log_path}")
