@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -30,24 +29,25 @@ sys.path.insert(0, str(ROOT))
 
 from autopilot.configio import deep_merge, parse_sets  # noqa: E402
 from autopilot.control.path_controller import ControllerConfig, PathController, controller_config  # noqa: E402
-from autopilot.modes.auto import STOP_ADVISE_FRACTION, STOP_ADVISE_S, STOP_MARGIN_DEG  # noqa: E402
+from autopilot.control.presets import HEAVY_WEATHER_CHANGES  # noqa: E402  (GUID_PRED_N, GUID_TRN_RSVF)
+from autopilot.modes.auto import STOP_ADVISE_FRACTION, STOP_ADVISE_S, STOP_MARGIN_DEG, StopWatch  # noqa: E402
 from hil.lockstep import run_lockstep  # noqa: E402
 from hil.missions import MissionSetParams, generate_missions, mission_overrides  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
 
 CONDITIONS = {"paper": "paper_prediction", "harder": "track_hard"}
 TARGET = 0.02      # the mission set's target for the rudder at its limit (docs/results.md)
-HEAVY = {"guidance": {"prediction_steps": 0, "turn_reserve_turn_factor": 1.6}}   # GUID_PRED_N, GUID_TRN_RSVF
 
 
 def advised_at(t_s: np.ndarray, rudder_deg: np.ndarray, limit_deg: float,
                stop_s: float = STOP_ADVISE_S, fraction: float = STOP_ADVISE_FRACTION) -> float | None:
-    """When the advisory's rule first holds on this rudder series (None: never)."""
-    dt = np.diff(t_s, prepend=t_s[0])
-    stop = np.cumsum(dt * (np.abs(rudder_deg) >= limit_deg - STOP_MARGIN_DEG))
-    elapsed = t_s - t_s[0]
-    hit = np.flatnonzero((stop > stop_s) & (stop > fraction * elapsed))
-    return float(t_s[hit[0]]) if len(hit) else None
+    """When the advisory's rule (AUTO's StopWatch) first holds on this rudder series (None: never)."""
+    watch = StopWatch(stop_s, fraction)
+    dts = np.diff(t_s, prepend=t_s[0])
+    for t, dt, rudder in zip(t_s.tolist(), dts.tolist(), np.radians(rudder_deg).tolist()):
+        if watch.step(dt, rudder, limit_deg):
+            return t
+    return None
 
 
 class FollowsAdvice(PathController):
@@ -57,19 +57,14 @@ class FollowsAdvice(PathController):
     def __init__(self, cfg: ControllerConfig, base: dict[str, Any],
                  stop_s: float = STOP_ADVISE_S, fraction: float = STOP_ADVISE_FRACTION) -> None:
         super().__init__(cfg)
-        self._rule = (stop_s, fraction)
-        self._heavy = controller_config(deep_merge(base, HEAVY), "advice")
-        self._elapsed = self._stop = 0.0
+        self._watch = StopWatch(stop_s, fraction)
+        self._heavy = controller_config(deep_merge(base, HEAVY_WEATHER_CHANGES), "advice")
         self.switched_t: float | None = None
 
     def update(self, nav, rudder_applied_rad, dt):       # noqa: ANN001 (PathController's)
-        if self.switched_t is None:
-            self._elapsed += dt
-            if abs(rudder_applied_rad) >= math.radians(self.cfg.rudder.angle_max_deg - STOP_MARGIN_DEG):
-                self._stop += dt
-            if self._stop > self._rule[0] and self._stop > self._rule[1] * self._elapsed:
-                self.switched_t = nav.stamp_s
-                self.reconfigure(self._heavy, nav, rudder_applied_rad)
+        if self.switched_t is None and self._watch.step(dt, rudder_applied_rad, self.cfg.rudder.angle_max_deg):
+            self.switched_t = nav.stamp_s
+            self.reconfigure(self._heavy, nav, rudder_applied_rad)
         return super().update(nav, rudder_applied_rad, dt)
 
 

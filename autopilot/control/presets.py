@@ -148,8 +148,8 @@ DEFAULT: dict[str, Any] = {
 # on 20 missions of seed 2 (1.0 / 1.3 / 1.6: 15 / 18 / 20 of 20, decided once; re-checked
 # with fitted turns kept fitted, 20 of 20, the worst 0.8 % instead of 1.8 %). In the
 # paper's sea the default is better.
-HEAVY_WEATHER: dict[str, Any] = deep_merge(DEFAULT, {"guidance": {"prediction_steps": 0,
-                                                                  "turn_reserve_turn_factor": 1.6}})
+HEAVY_WEATHER_CHANGES: dict[str, Any] = {"guidance": {"prediction_steps": 0, "turn_reserve_turn_factor": 1.6}}
+HEAVY_WEATHER: dict[str, Any] = deep_merge(DEFAULT, HEAVY_WEATHER_CHANGES)
 
 PRESETS: dict[str, dict[str, Any]] = {"paper": PAPER, "default": DEFAULT, "heavy_weather": HEAVY_WEATHER}
 

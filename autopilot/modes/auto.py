@@ -59,6 +59,25 @@ STOP_ADVISE_S = 60.0
 STOP_ADVISE_FRACTION = 0.02
 
 
+@dataclass
+class StopWatch:
+    """The advisory's rule, step by step: the time followed and the time with the rudder at
+    its angle limit (within STOP_MARGIN_DEG). AUTO's, and tools/stop_advisory.py's on the
+    lockstep runs, so that both fire at the same step."""
+
+    advise_s: float = STOP_ADVISE_S
+    fraction: float = STOP_ADVISE_FRACTION
+    elapsed_s: float = 0.0
+    stop_s: float = 0.0
+
+    def step(self, dt: float, rudder_rad: float, angle_max_deg: float) -> bool:
+        """Count dt [s] with the rudder applied over it; True while the rule holds."""
+        self.elapsed_s += dt
+        if abs(rudder_rad) >= math.radians(angle_max_deg - STOP_MARGIN_DEG):
+            self.stop_s += dt
+        return self.stop_s > self.advise_s and self.stop_s > self.fraction * self.elapsed_s
+
+
 def _inside(wp: Waypoint, nav: NavState) -> bool:
     """The boat is on wp (< MIN_LEG_M) or inside its own acceptance circle."""
     d = math.hypot(wp.north_m - nav.north_m, wp.east_m - nav.east_m)
@@ -129,8 +148,7 @@ class Auto(Mode):
         self._active = 1
         self._replans_said = 0          # the controller's rudder-reserve re-plans told so far
         self._replans_seen: object = None   # ... of this list (the controller's)
-        self._auto_s = 0.0              # time in AUTO on this path [s, control clock]
-        self._stop_s = 0.0              # ... of it with the rudder at its angle limit
+        self._stop = StopWatch()        # time in AUTO on this path, and at the stop [s, control clock]
         self._stop_said = False
 
     def enter(self, nav: NavState | None) -> bool:
@@ -173,7 +191,7 @@ class Auto(Mode):
             heading = None               # the first leg runs from the waypoint reached
         path = [Waypoint(start.north_m, start.east_m)] + seg.waypoints
         warnings = ctx.controller.set_path(path, active_index=1, start_heading_rad=heading)
-        self._auto_s = self._stop_s = 0.0
+        self._stop = StopWatch()
         self._stop_said = False
         for text in warning_texts(warnings or (), seg.seqs, 1):
             ctx.text(SEV_WARNING, text)
@@ -241,21 +259,15 @@ class Auto(Mode):
         (a PARAM_SET of them keeps the track sailed so far: PathController.reconfigure).
         Otherwise (already heavy_weather, the polyline or the paper's preset, the reserve
         off) it says the fact alone: those parameters are not the answer there."""
-        if not dt > 0.0:
-            return
-        self._auto_s += dt
         cfg = getattr(self.ctx.controller, "cfg", None)
         rudder = getattr(cfg, "rudder", None)
-        if rudder is None:
+        if not dt > 0.0 or rudder is None:
             return
-        limit = math.radians(rudder.angle_max_deg - STOP_MARGIN_DEG)
-        if abs(self.ctx.rudder_applied_rad) >= limit:
-            self._stop_s += dt
-        if (self._stop_said or not self._stop_s > STOP_ADVISE_S
-                or not self._stop_s > STOP_ADVISE_FRACTION * self._auto_s):
+        held = self._stop.step(dt, self.ctx.rudder_applied_rad, rudder.angle_max_deg)
+        if self._stop_said or not held:
             return
         self._stop_said = True
-        share = f"Rudder at its stop {100.0 * self._stop_s / self._auto_s:.1f}% of AUTO"
+        share = f"Rudder at its stop {100.0 * self._stop.stop_s / self._stop.elapsed_s:.1f}% of AUTO"
         g, heavy = getattr(cfg, "guidance", None), HEAVY_WEATHER["guidance"]
         if not (g is not None and g.track == "planned" and g.turn_reserve
                 and (g.prediction_steps != heavy["prediction_steps"]
@@ -265,8 +277,8 @@ class Auto(Mode):
         self.ctx.text(SEV_WARNING, f"{share}: heavy sea")
         # to set at once: set the moment it is said, the harder set's missions end within
         # 2 % on 41 of 50 instead of 36 (seed 2: 47 instead of 41), none pushed above
-        # (docs/controller.md "Rudder reserve"). The operator decides: they make the
-        # mission longer; the autopilot does not change its parameters by itself.
+        # (docs/controller.md "Rudder reserve"). They make the mission longer: the
+        # operator decides, unless AUTO_HEAVY 1 lets the vehicle set them itself.
         advice = f"GUID_PRED_N {heavy['prediction_steps']}, GUID_TRN_RSVF {heavy['turn_reserve_turn_factor']:g}"
         if self.ctx.config.heavy_sea == "set":        # AUTO_HEAVY 1: the vehicle sets them
             self.ctx.set_params((("GUID_PRED_N", float(heavy["prediction_steps"])),

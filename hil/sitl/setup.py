@@ -86,18 +86,12 @@ def free_port(family: int = socket.AF_INET, host: str = "127.0.0.1",
     raise OSError("no free port found")
 
 
-def _free_port(family: int, host: str) -> int:
-    return free_port(family, host)
-
-
 def allocate_ports() -> SitlPorts:
     """Ports the OS reports free now (UDP on 127.0.0.1; the CAN port free on IPv6 too), and a
     group unique to this process and call, so parallel runs never share a bus."""
     ports: list[int] = []
     while len(ports) < 4:
-        p = _free_port(socket.AF_INET, "127.0.0.1")
-        if p in ports:
-            continue
+        p = free_port()                  # never one handed out before
         if len(ports) == 3:
             try:
                 with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s6:

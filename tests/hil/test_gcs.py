@@ -21,6 +21,7 @@ from autopilot.config import AutopilotConfig
 from autopilot.control.path_controller import PathController, controller_config
 from autopilot.geo import LocalFrame
 from autopilot.links.mavlink import MavlinkConfig, MavlinkVehicle
+from autopilot.links.mavlink.param_protocol import text_field
 from autopilot.mavlink_wire import DIALECT_NAME, mavutil
 from autopilot.mavlink_wire import dialect as M
 from autopilot.mission import MissionStore
@@ -31,7 +32,6 @@ from autopilot.modes.manager import ModeManager
 from autopilot.modes.simple import Hold, Manual
 from autopilot.params import ParamStore
 from autopilot.types import NavState
-from hil.sitl.setup import free_port as sitl_free_port
 from hil.gcs import (
     CommandRefused,
     GcsError,
@@ -42,16 +42,13 @@ from hil.gcs import (
     mission_item,
     upload_current_flag,
 )
+from hil.sitl.setup import free_port
 
 pytestmark = pytest.mark.timeout(60)
 
 HOME = (59.9, 10.7)
 FRAME = LocalFrame(*HOME)
 SYSID = 7                     # not 1: the client must learn it from the heartbeat
-
-
-def free_port() -> int:
-    return sitl_free_port()
 
 
 class RecordingLink:
@@ -337,17 +334,13 @@ def test_a_modes_own_param_change_is_applied_and_broadcast(pair):
     while not names <= set(seen) and time.monotonic() < end:
         m = client.recv("PARAM_VALUE", 0.5)
         if m is not None:
-            seen[text_id(m.param_id)] = m.param_value
+            seen[text_field(m.param_id)] = m.param_value
     assert names <= set(seen), seen
     g = v.vehicle.params.config.controller.guidance
     assert seen["GUID_PRED_N"] == 0.0 and g.prediction_steps == 0
     assert seen["GUID_TRN_RSVF"] == pytest.approx(1.6) and g.turn_reserve_turn_factor == pytest.approx(1.6)
     assert g.acceptance_radius_m > 0.0 and seen["WP_RADIUS"] == pytest.approx(g.acceptance_radius_m)
     assert client.wait_until(lambda: "WP_RADIUS: value refused" in client.texts, 5.0)
-
-
-def text_id(raw: Any) -> str:
-    return raw.decode("ascii", "replace").rstrip("\x00") if isinstance(raw, bytes) else str(raw).rstrip("\x00")
 
 
 def test_message_interval_sets_the_rate(pair):

@@ -25,14 +25,10 @@ import yaml
 
 from autopilot.mavlink_wire import DIALECT_NAME, mavutil
 from hil.gcs import GroundStation, e7, mission_item
-from hil.sitl.setup import free_port
+from hil.sitl.setup import free_port as free_udp_port
 
 REPO = Path(__file__).resolve().parents[2]
 HOME = (59.9000000, 10.7000000)
-
-
-def free_udp_port() -> int:
-    return free_port()          # below the ephemeral range (hil.sitl.setup.free_port)
 
 
 def offset(lat: float, lon: float, north_m: float, east_m: float) -> tuple[float, float]:

@@ -68,8 +68,12 @@ class ParamProtocol:
         self._links.send(link, self.value_message(index))
 
     def on_set(self, link: Link, msg: Any) -> None:
-        name = text_field(msg.param_id)
-        index, ok = self.params.set(name, float(msg.param_value))
+        self.set_and_echo(text_field(msg.param_id), float(msg.param_value))
+
+    def set_and_echo(self, name: str, value: float) -> None:
+        """A PARAM_SET from a ground station or from the vehicle's own modes (AUTO_HEAVY):
+        applied, a refusal said, the value in effect broadcast on all links."""
+        index, ok = self.params.set(name, value)
         if index is None:
             self._links.statustext(SEV_WARNING, f"Unknown parameter {name}"[:50])
             return

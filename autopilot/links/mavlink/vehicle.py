@@ -38,7 +38,6 @@ from autopilot.links.mavlink.telemetry import Telemetry, VehicleView
 from autopilot.links.mavlink.tlog import TlogWriter
 from autopilot.mavlink_wire import dialect as M
 from autopilot.mission import MissionStore
-from autopilot.modes.base import SEV_WARNING
 from autopilot.modes.manager import ModeManager
 from autopilot.params import ParamStore
 from autopilot.types import NavState
@@ -248,11 +247,7 @@ class MavlinkVehicle:
                 self.links.broadcast(M.MAVLink_mission_item_reached_message(payload))
             elif kind == "param_set":       # a mode's own change (AUTO_HEAVY): as a PARAM_SET
                 for name, value in payload:
-                    index, ok = self.params.set(name, value)
-                    if index is None or not ok:
-                        self.links.statustext(SEV_WARNING, f"{name}: value refused"[:50])
-                    if index is not None:
-                        self.links.broadcast(self.param_protocol.value_message(index))
+                    self.param_protocol.set_and_echo(name, value)
         self.mission_protocol.send_current_if_changed(*self._mission_status())
 
     def _on_timesync(self, link: Link, msg: Any) -> None:

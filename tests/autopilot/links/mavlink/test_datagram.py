@@ -15,13 +15,9 @@ from autopilot.links.mavlink.datagram import DatagramReader, per_datagram
 from autopilot.links.mavlink.link import connect
 from autopilot.mavlink_wire import dialect as M
 from autopilot.mavlink_wire import mavutil
-from hil.sitl.setup import free_port as sitl_free_port
+from hil.sitl.setup import free_port
 
 TX = M.MAVLink(None, srcSystem=255, srcComponent=190)
-
-
-def free_port() -> int:
-    return sitl_free_port()
 
 
 def command(i: int) -> bytes:

@@ -138,13 +138,9 @@ def test_close_is_idempotent_and_closes_every_link():
 
 
 # ------------------------------------------------------------------ a real loopback UDP pair
-def _free_port() -> int:
-    return free_port()
-
-
 @pytest.mark.timeout(10)
 def test_real_udp_link_through_the_default_connection_factory():
-    port = _free_port()
+    port = free_port()
     clock, control = ManualClock(T0_S), ManualClock(T0_S)
     mission = MissionStore(None)
     _ctx, manager = make_modes(mission)
